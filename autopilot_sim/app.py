@@ -5,7 +5,16 @@ laser, camera, truth, clock and events on Zenoh (``floorhop/<vehicle>/...``, see
 serves MAVLink on the GCS (14550), API (14540) and onboard (14580) links; paces simulated time
 against the wall clock (``--speed``); and in ``--lockstep`` waits at every laser frame for each
 peer that joined (``autopilot_sim/lockstep.py``). With ``--out DIR`` it writes the resolved
-configuration, ``truth.csv`` (flushed line by line, readable after a kill) and ``events.jsonl``.
+configuration, ``truth.csv`` and ``events.jsonl`` (both flushed line by line, readable after a kill).
+
+``events.jsonl`` (one JSON object a line, each with the simulated time ``t_s``; the same records
+go to ``sim/events``): collisions (``event: collision``), a crash (``event: crash``: an impact above
+``vehicle.collision.crash_speed_m_s`` stopped the motors), lockstep timeouts, and every firmware
+event and STATUSTEXT: the firmware's event texts (mode changes, arming, failsafe reactions,
+landing, mission items), the state changes behind them (armed/disarmed, mode, landed state,
+failsafe conditions, mission item reached), see ``autopilot_sim/firmware_events.py``; and the
+STATUSTEXT the MAVLink server sends of its own (command and parameter refusals; ``source:
+"server"``).
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot_sim.config import SimConfig
+from autopilot_sim.firmware_events import FirmwareEventTap, px4_mode_name, statustext_record
 from autopilot_sim.lockstep import Lockstep
 from autopilot_sim.pacing import Pacer, parse_speed
 from floorhop.config import load_config, save_config
@@ -93,11 +103,50 @@ class Recorder:
     def event(self, ev: dict) -> None:
         if self.events is not None:
             self.events.write(json.dumps(ev) + "\n")
+            self.events.flush()  # one whole line per event reaches the file: a killed run leaves it readable
 
     def close(self) -> None:
         for f in (self.truth, self.events, self.estimate):
             if f is not None:
                 f.close()
+
+
+class EventLog:
+    """Every event record to ``events.jsonl`` (one flushed line each) and to ``sim/events``."""
+
+    def __init__(self, rec: Recorder, zo: "ZenohOutputs | None"):
+        self.rec, self.zo = rec, zo
+
+    def write(self, ev: dict) -> None:
+        self.rec.event(ev)
+        if self.zo is not None:
+            self.zo.put_event(ev)
+
+    def write_all(self, evs: list[dict]) -> None:
+        for ev in evs:
+            self.write(ev)
+
+
+def record_server_statustext(server, events: EventLog) -> None:
+    """Record the STATUSTEXT the MAVLink server sends of its own (``source: "server"``; a text the
+    server's rate limit holds back is not sent, so not recorded). The firmware's events reach the
+    server's ``statustext`` with ``rate_limit=False`` from the tap, which has recorded them already."""
+    send, broadcast = server.statustext, server.broadcast
+    sent = [False]
+
+    def broadcast_seen(msg, exclude=None):
+        if msg.get_type() == "STATUSTEXT":
+            sent[0] = True
+        broadcast(msg, exclude)
+
+    def statustext(text, severity=4, rate_limit=True):  # 4: MAV_SEVERITY_WARNING, the server's default
+        sent[0] = False
+        send(text, severity, rate_limit)
+        if rate_limit and sent[0]:
+            events.write(statustext_record(server.t_s, text, severity, "server"))
+
+    server.broadcast = broadcast_seen
+    server.statustext = statustext
 
 
 class ZenohOutputs:
@@ -205,12 +254,16 @@ def run(args) -> int:
         save_config(cfg, out / "sim_config.yaml")
     params_path = Path(args.params) if args.params else (out / "params.yaml" if out is not None else None)
     autopilot = build_autopilot(cfg, params_path)
+    tap = FirmwareEventTap(autopilot)  # the server reads the firmware's events through it
     o = building.origin
     autopilot.set_origin(o.lat_deg, o.lon_deg, o.alt_m)  # as an operator would with SET_GPS_GLOBAL_ORIGIN
     sim = Simulation(cfg, building, firmware=autopilot)
-    server = MavlinkServer(autopilot, build_mavlink_config(args)).open()
+    server = MavlinkServer(tap, build_mavlink_config(args)).open()
     rec = Recorder(out)
     zo = None if args.no_zenoh else ZenohOutputs(args.zenoh, args.vehicle, lossless=args.lockstep)
+    events = EventLog(rec, zo)
+    record_server_statustext(server, events)
+    events.write_all(tap.collect(sim.t_s))
     lockstep = Lockstep(timeout_s=args.lockstep_timeout) if args.lockstep else None
     pacer = Pacer(speed)
     clock_every = max(1, round(cfg.physics_rate_hz / cfg.output.clock_rate_hz))
@@ -220,7 +273,9 @@ def run(args) -> int:
              args.speed, ", lockstep" if lockstep else "")
     try:
         while sim.t_s < args.duration - 1e-9:
+            t_fw = sim.t_s  # the firmware runs at the start of the step
             outputs = sim.step()
+            events.write_all(tap.collect(t_fw))
             t = sim.t_s
             laser_stamps = []
             for kind, payload in outputs:
@@ -229,20 +284,21 @@ def run(args) -> int:
                 elif kind == "collision":
                     collisions += 1
                     ev = {"t_s": t, "event": "collision", **_collision_dict(payload)}
-                    rec.event(ev)
-                    if zo is not None:
-                        zo.put_event(ev)
+                    events.write(ev)
                     log.warning("collision at t=%.2f s: %s", t, ev)
+                elif kind == "crash":
+                    events.write({"t_s": t, "event": "crash", **payload})
                 elif kind == "laser":
                     laser_stamps.append(payload.stamp_s)
                 if zo is not None:
                     zo.publish(kind, payload, t)
             server.service(t)
+            events.write_all(tap.collect(t))  # what commands changed at once
             if zo is not None and sim.steps % clock_every == 0:
                 zo.put_clock(t)
             if lockstep is not None and zo is not None:
                 for stamp in laser_stamps:
-                    _wait_lockstep(lockstep, zo, server, stamp, rec)
+                    _wait_lockstep(lockstep, zo, server, stamp, events, tap)
             delay = pacer.sleep_needed(t, time.monotonic())
             if delay > 0.001:
                 time.sleep(delay)
@@ -264,7 +320,8 @@ def _collision_dict(c) -> dict:
     return c.as_dict()
 
 
-def _wait_lockstep(lockstep: Lockstep, zo: ZenohOutputs, server, stamp: float, rec: Recorder) -> None:
+def _wait_lockstep(lockstep: Lockstep, zo: ZenohOutputs, server, stamp: float, events: EventLog,
+                   tap: FirmwareEventTap) -> None:
     """Hold simulated time at ``stamp`` until every peer acknowledged it and its announced MAVLink
     message arrived; MAVLink is serviced meanwhile (at the same simulated time)."""
     deadline = time.monotonic() + lockstep.timeout_s
@@ -272,15 +329,14 @@ def _wait_lockstep(lockstep: Lockstep, zo: ZenohOutputs, server, stamp: float, r
         for s in zo.acks.drain():
             _apply_ack(lockstep, s.payload)
         server.service(server.t_s)
+        events.write_all(tap.collect(server.t_s))
         waiting = lockstep.waiting_for(stamp, server.last_seq)
         if not waiting:
             return
         left = deadline - time.monotonic()
         if left <= 0:
             dropped = lockstep.timed_out(waiting)
-            ev = {"t_s": stamp, "event": "lockstep_timeout", "peers": waiting, "dropped": dropped}
-            rec.event(ev)
-            zo.put_event(ev)
+            events.write({"t_s": stamp, "event": "lockstep_timeout", "peers": waiting, "dropped": dropped})
             log.warning("lockstep: no ack for frame %.3f s from %s%s", stamp, waiting,
                         f" (dropped {dropped})" if dropped else "")
             return
@@ -297,17 +353,6 @@ def _apply_ack(lockstep: Lockstep, payload: bytes) -> None:
                         (int(mid[0]), int(mid[1])) if mid else None)
     except (ValueError, KeyError, TypeError):
         log.warning("malformed lockstep ack dropped: %r", payload[:80])
-
-
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
-_PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """PX4 custom_mode (main << 16 | sub << 24) as a name such as AUTO.MISSION."""
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    name = _PX4_MAIN.get(main, f"MODE{main}")
-    return f"{name}.{_PX4_AUTO.get(sub, sub)}" if main == 4 else name
 
 
 def _status_line(sim, pacer: Pacer, collisions: int) -> None:

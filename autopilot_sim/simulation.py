@@ -11,7 +11,21 @@ sensor outputs that fell due in that step, as ``(kind, payload)`` pairs:
 - ``("camera", (t_s, image_uint8))``;
 - ``("truth", QuadrotorState)`` at ``output.truth_rate_hz`` (for tools and tests only; the
   firmware and the companion never see it);
-- ``("collision", Collision)`` when the airframe hits something.
+- ``("collision", Collision)`` when the airframe hits something;
+- ``("crash", dict)`` once, when an impact is faster than ``vehicle.collision.crash_speed_m_s``.
+
+Contacts are physical (``vehicle/contact.py``): after each step the airframe is pushed out of any
+wall, ceiling, floor or obstacle its envelope entered and loses the velocity into it (restitution,
+friction). The building-proximity query (about 0.5 ms) runs at ``proximity_rate_hz``, and also in
+every physics step in which the distance moved since the last query could have closed the gap
+to a wall, ceiling or obstacle seen then (distances change at most as fast as the vehicle moves),
+so the envelope never enters a surface by more than a step's travel before it is pushed back, at
+no cost away from walls. Where no surface is below (outside every slab) the ground plane at the
+lowest floor's elevation is the floor: the vehicle never falls below the ground. A crash (see
+``CollisionConfig.crash_speed_m_s``) stops the motors for the rest of the run (the firmware's
+commands are ignored), so the vehicle falls and comes to rest on the floor below, and tells the
+firmware (its ``on_crash(t_s, text)``, or its failsafe monitor's: PX4 then reports the crash
+and terminates the flight).
 
 The laser sweep reads the pose at each beam's time from a short history of physics states
 (linear interpolation of position, normalised linear interpolation of the quaternion between
@@ -23,7 +37,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -37,9 +51,11 @@ from autopilot_sim.sensors.imu import Imu
 from autopilot_sim.sensors.laser import Laser
 from autopilot_sim.sensors.magnetometer import Magnetometer
 from autopilot_sim.vehicle.aerodynamics import AeroEffects
-from autopilot_sim.vehicle.collisions import CollisionMonitor
+from autopilot_sim.vehicle.collisions import Collision, CollisionMonitor
+from autopilot_sim.vehicle.contact import ContactSolver
 from autopilot_sim.vehicle.quadrotor import Quadrotor, QuadrotorState, resting_state
 from autopilot_sim.world.building import Building
+from autopilot_sim.world.proximity import Proximity
 from autopilot_sim.world.raycast import Raycaster
 from autopilot_sim.world.textures import texture_intensity
 from floorhop.geometry import quat_to_rot, rot_to_quat, euler_to_rot
@@ -139,6 +155,12 @@ class Simulation:
         self.aero = AeroEffects(cfg.vehicle.aero, np.random.default_rng(root[0]), airframe=cfg.vehicle.airframe)
         self.mocap_rng = np.random.default_rng(root[1])
         self.collisions = CollisionMonitor(cfg.vehicle.collision)
+        af, cc = cfg.vehicle.airframe, cfg.vehicle.collision
+        self.contacts = ContactSolver(cc, af.gear_height_m, af.ground_friction)
+        self.crash: dict | None = None  # the crash record, once crashed
+        self._ground_z = -min(f.elevation_m for f in building.floors)  # NED z of the ground plane
+        # distances a query must see for a contact to be impossible before the next one (m)
+        self._reach_m = (cc.radius_m, cc.top_m)
         north, east, floor, yaw_deg = cfg.start.resolve(building)
         floor_z = -building.floors[floor].elevation_m
         self.quad = Quadrotor(cfg.vehicle.airframe,
@@ -161,14 +183,44 @@ class Simulation:
         self._prox_every = max(1, round(cfg.physics_rate_hz / cfg.proximity_rate_hz))
         self._update_proximity(self._state)
 
+    def query(self, p_ned) -> Proximity:
+        """The building's proximity at ``p_ned`` (NED, m), with the ground plane under the building."""
+        prox = self.caster.proximity(p_ned)
+        ground_m = self._ground_z - float(p_ned[2])
+        if not prox.floor_below_m <= ground_m:  # nothing (or something below the ground) beneath
+            prox = replace(prox, floor_below_m=ground_m, clearance_m=min(prox.clearance_m, max(0.0, ground_m)))
+        return prox
+
+    def _set_proximity(self, p_ned, prox: Proximity) -> None:
+        self.proximity = prox
+        self._prox_p = [float(x) for x in p_ned]
+        self._floor_z = min(float(p_ned[2]) + prox.floor_below_m, self._ground_z)
+        r, top = self._reach_m
+        explained = min(prox.floor_below_m, prox.ceiling_above_m, prox.wall_dist_m)
+        obstacle = prox.clearance_m - r if prox.clearance_m < explained - self.cfg.vehicle.collision.contact_tolerance_m else math.inf
+        self._gap_m = min(prox.wall_dist_m - r, prox.ceiling_above_m - top, obstacle)
+
     def _update_proximity(self, s: QuadrotorState) -> None:
-        self.proximity = self.caster.proximity(s.position_ned_m)
-        self._floor_z = s.position_ned_m[2] + self.proximity.floor_below_m
+        self._set_proximity(s.position_ned_m, self.query(s.position_ned_m))
+
+    def _contact_possible(self, s: QuadrotorState) -> bool:
+        """Could the vehicle have reached a wall, ceiling or obstacle since the last query?"""
+        p, q = s.position_ned_m, self._prox_p
+        moved = math.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2)
+        return self._gap_m - moved < 0.0  # a query now, before it can be inside anything
 
     @property
     def state(self) -> QuadrotorState:
         """The true airframe state after the last step (ground truth: tools and tests only)."""
         return self._state
+
+    def reset_state(self, state: QuadrotorState) -> None:
+        """Put the airframe in ``state`` now (tests and tools: a vehicle already moving somewhere)."""
+        self.quad.reset(state)
+        self._state = self.quad.state
+        self.history = PoseHistory()
+        self.history.append(self.t_s, self._state)
+        self._update_proximity(self._state)
 
     def set_motor_command(self, motors) -> None:
         """Motor commands for the next steps when no firmware is attached (4 values in [0, 1])."""
@@ -179,20 +231,52 @@ class Simulation:
         out: list[tuple[str, object]] = []
         if self.firmware is not None:
             self.motor_cmd = np.asarray(self.firmware.step(self.t_s).motors, dtype=float)
+        if self.crash is not None and self.cfg.vehicle.collision.crash_stops_motors:
+            self.motor_cmd = np.zeros(4)  # broken propellers: nothing the firmware commands turns them
         prox = self.proximity
         s0 = self._state
         f_ext, tau_ext = self.aero.force_torque(self.t_s, s0, prox, self.quad.rotor_thrust_n)
         s = self._state = self.quad.step(self.motor_cmd, self.dt_s, f_ext, tau_ext, floor_z_ned_m=self._floor_z)
         self.steps += 1
         self.t_s = self.steps * self.dt_s
-        self.history.append(self.t_s, s)
-        if self.steps % self._prox_every == 0:
+        if self.steps % self._prox_every == 0 or self._contact_possible(s):
             self._update_proximity(s)
+            # recorded as it hit (place, approach speed), before the contact pushes it back
             hit = self.collisions.check(self.t_s, s, self.proximity)
             if hit is not None:
                 out.append(("collision", hit))
+            s = self._respond(s, hit, out)
+        self.history.append(self.t_s, s)
         self._sensors(s, out)
         return out
+
+    def _respond(self, s: QuadrotorState, hit: Collision | None, out: list) -> QuadrotorState:
+        """Resolve the contacts at the new state; a fast enough impact is a crash."""
+        prox, resolved = self.contacts.resolve(self.quad, self.query, self.proximity)
+        speed, kind = 0.0, ""
+        if resolved:
+            s = self._state = self.quad.state
+            self._set_proximity(s.position_ned_m, prox)
+            k, speed = max(resolved, key=lambda c: c[1])
+            kind = k.value
+        if hit is not None and hit.speed_m_s > speed:
+            speed, kind = hit.speed_m_s, hit.kind.value
+        if self.crash is None and speed > self.cfg.vehicle.collision.crash_speed_m_s:
+            self._crashed(kind, speed, s, out)
+        return s
+
+    def _crashed(self, kind: str, speed_m_s: float, s: QuadrotorState, out: list) -> None:
+        cc = self.cfg.vehicle.collision
+        text = f"{kind} impact at {speed_m_s:.1f} m/s"
+        self.crash = {"type": "crash", "t_s": self.t_s, "kind": kind, "speed_m_s": float(speed_m_s),
+                      "position_ned_m": [float(x) for x in s.position_ned_m],
+                      "motors_stopped": bool(cc.crash_stops_motors), "detail": text}
+        log.warning("crash at t=%.3f s: %s", self.t_s, text)
+        out.append(("crash", self.crash))
+        fw = self.firmware
+        hook = getattr(fw, "on_crash", None) or getattr(getattr(fw, "failsafe", None), "on_crash", None)
+        if hook is not None:
+            hook(self.t_s, text)
 
     def _sensors(self, s: QuadrotorState, out: list) -> None:
         t = self.t_s

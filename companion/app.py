@@ -2,8 +2,9 @@
 
 It talks MAVLink 2 to the autopilot's onboard link (``--mavlink``, default
 ``udpout:127.0.0.1:14580``: ATTITUDE, HIGHRES_IMU, SCALED_PRESSURE in; HEARTBEAT, TIMESYNC,
-ODOMETRY, OBSTACLE_DISTANCE out), reads the laser and camera from Zenoh (``--zenoh``, default
-``tcp/127.0.0.1:7447``, keys ``floorhop/<vehicle>/sensor/...``), runs the estimation
+ODOMETRY, OBSTACLE_DISTANCE out; DO_REPOSITION + STATUSTEXT to lower the vehicle when the laser
+loses the floor, ``companion/link/lower_altitude.py``), reads the laser and camera from Zenoh
+(``--zenoh``, default ``tcp/127.0.0.1:7447``, keys ``floorhop/<vehicle>/sensor/...``), runs the estimation
 :class:`~companion.pipeline.Pipeline` and publishes ``companion/odometry``, ``companion/pose`` and
 ``companion/status``. With ``--lockstep`` it acknowledges every laser frame on ``lockstep/ack``
 once the frame has been consumed and its ODOMETRY sent, quoting the MAVLink sequence number (and
@@ -138,6 +139,16 @@ class CompanionNode:
             from companion.link.zenoh_io import ZenohIO
 
             self.zio = ZenohIO(cfg.zenoh, self.deliver)
+        from companion.link.lower_altitude import LowerAltitude
+
+        self.lower_altitude = LowerAltitude(cfg.altitude_guard, self.link, self.pipeline.altitude,
+                                            lambda ev: self.recorder.write("events", ev), self.counters)
+        self.planner = None
+        if cfg.planning.enabled or (cfg.planning.goto.enabled and self.zio is not None):  # companion/link/planner_io.py
+            from companion.link.planning_io import planner_for_link
+
+            self.planner = planner_for_link(cfg.planning, self.link, self.slam.map if self.slam is not None else None,
+                                            self.zio.bus if self.zio is not None else None)
         self.rx = MavlinkReceiver(self.link, self.deliver)
         self.rx.start()
         log.info("companion: MAVLink %s (local port %d), Zenoh %s%s", cfg.mavlink.url, self.link.local_port,
@@ -159,7 +170,9 @@ class CompanionNode:
             loaded = load_map(Path(cfg.slam.map_file), cfg.slam.same_floor_m)
             log.info("SLAM: localisation only in %s (%d floors)", cfg.slam.map_file, len(loaded.layers))
             return OnlineSlam(cfg.slam, loaded.layers, localise_only=True, floor_elevation=floor_elevation)
-        return OnlineSlam(cfg.slam, floor_elevation=floor_elevation)
+        from companion.slam.loop_closure_io import build_slam_hook  # with slam.loop_closure.enabled: loop closure
+
+        return build_slam_hook(cfg.slam, floor_elevation=floor_elevation, clock=time.thread_time)
 
     def save_maps(self) -> None:
         """Write the SLAM layers into ``--out DIR/maps`` (atomic files; nothing without --out)."""
@@ -233,6 +246,7 @@ class CompanionNode:
                 self._dispatch(self.pipeline.flush())
         else:
             self._scan_wait_since = None
+        self.lower_altitude.service()  # the altitude filter's lower_setpoint -> DO_REPOSITION (companion/link/lower_altitude.py)
         self.link.service()
         self._maps_housekeeping(now)
         if self.link.hold_housekeeping and now - self._last_release > 0.5:
@@ -246,6 +260,8 @@ class CompanionNode:
         if kind == "mavlink":
             msg, t_ns = payload
             sample = self.link.handle(msg, t_ns)
+            if self.planner is not None and msg.get_type() in self.planner.MESSAGES:
+                self.planner.on_message(msg)
             if sample is not None:
                 self._dispatch(self.pipeline.push(sample))
             return
@@ -282,6 +298,8 @@ class CompanionNode:
                 self.link.send_odometry(est, int(round(est.t_s * 1e6)))
                 self.counters["odometry_sent"] += 1
                 self.recorder.odometry(est, o.from_scan)
+                if self.planner is not None:
+                    self.planner.on_estimate(est)
                 if self.zio is not None:
                     self.zio.publish_odometry(est)
             elif isinstance(o, ObstacleOutput):
@@ -297,6 +315,10 @@ class CompanionNode:
             elif isinstance(o, StatusOutput):
                 st = dict(o.status)
                 st["link"] = self.link_status()
+                if self.planner is not None:
+                    st["planning"] = self.planner.status()
+                    for ev in self.planner.events():
+                        self.recorder.write("events", ev)
                 self.recorder.write("status", st)
                 if self.zio is not None:
                     self.zio.publish_status(st)
@@ -330,6 +352,10 @@ class CompanionNode:
                 self.zio.send_ack(self.cfg.lockstep.peer, -1.0, None, leave=True)
             except Exception:
                 log.exception("could not leave the lockstep")
+        if self.planner is not None:
+            self.planner.close()
+        if hasattr(self.slam, "close"):
+            self.slam.close()  # the loop-closure worker thread
         self.rx.stop()
         self.rx.join(timeout=1.0)
         self.link.close()

@@ -14,11 +14,13 @@ from typing import Literal
 
 from pydantic import Field
 
+from companion.altitude_guard import AltitudeGuardConfig
 from companion.estimation.altitude_kf import AltitudeConfig
 from companion.estimation.icp import IcpConfig
 from companion.estimation.laser_odometry import LaserOdometryConfig
 from companion.estimation.pose_ekf import PoseEkfConfig
 from companion.slam.online_slam import SlamConfig
+from companion.planning.planning_config import PlanningConfig
 from floorhop.config import Section, param
 from floorhop.laser_head import LaserHead
 
@@ -121,6 +123,7 @@ class CompanionConfig(Section):
     icp: IcpConfig = Field(default_factory=IcpConfig, description="point-to-line ICP")
     odometry: LaserOdometryConfig = Field(default_factory=LaserOdometryConfig, description="laser odometry (keyframes, motion prior)")
     altitude: AltitudeConfig = Field(default_factory=AltitudeConfig, description="altitude filter")
+    altitude_guard: AltitudeGuardConfig = Field(default_factory=AltitudeGuardConfig, description="lowering the altitude (DO_REPOSITION) when the laser loses the floor")
     ekf: PoseEkfConfig = Field(default_factory=PoseEkfConfig, description="EKF 1 (odometry + SLAM corrections)")
     pipeline: PipelineConfig = Field(default_factory=PipelineConfig, description="rates and scheduling")
     mavlink: MavlinkConfig = Field(default_factory=MavlinkConfig, description="MAVLink link to the autopilot")
@@ -128,3 +131,4 @@ class CompanionConfig(Section):
     zenoh: ZenohConfig = Field(default_factory=ZenohConfig, description="Zenoh bus")
     lockstep: LockstepConfig = Field(default_factory=LockstepConfig, description="simulator lockstep")
     slam: SlamConfig = Field(default_factory=SlamConfig, description="online SLAM: map per floor, corrections into EKF 1")
+    planning: PlanningConfig = Field(default_factory=PlanningConfig, description="path planning on the map: AUTO.MISSION planner answers, offboard go-to goals")

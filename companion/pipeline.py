@@ -110,6 +110,15 @@ class Correction:
     covariance: np.ndarray
 
 
+@dataclass
+class FrameCorrection:
+    """A rigid correction of the map frame (x, y, psi: new map <- old map) at ``t_s``, from loop
+    closure: EKF 1 shifts its map->odom offset by it exactly (``PoseEkf.shift_frame``)."""
+
+    t_s: float
+    transform_xy_psi: np.ndarray
+
+
 class SlamHook(Protocol):
     """What the pipeline asks of SLAM (``companion/slam``), if one is attached."""
 
@@ -246,6 +255,7 @@ class Pipeline:
         self._last_rates = np.full(3, np.nan)
         self._last_gyro: tuple[float, float] | None = None  # (t, yaw rate)
         self._a_up = 0.0
+        self._f_level = [np.zeros(2), 0, np.zeros(2)]  # specific force summed since the last matched scan: level x/y, count, body x/y
         self._pending: list[tuple[float, int, object]] = []
         self._seq = 0
         self._started = False
@@ -373,6 +383,7 @@ class Pipeline:
                 with self._timed("altitude"):
                     self._a_up = self._a_up_at(s)
                     self.altitude.predict(t, self._a_up)
+                    self._add_f_level(s)
             elif isinstance(s, BaroSample):
                 self.counts["baro"] += 1
                 if math.isfinite(s.pressure_pa) and s.pressure_pa > 0:
@@ -381,6 +392,18 @@ class Pipeline:
             else:
                 self._on_scan(s, out)
             self._maybe_status(t, out)
+
+    def _add_f_level(self, s: ImuSample) -> None:
+        """Accumulate the level-frame horizontal specific force (x fwd, y right) of an IMU sample, and
+        its body x/y (rotor drag), for the laser odometry's inertial velocity filter."""
+        f = np.asarray(s.linear_acceleration_m_s2, dtype=float)
+        if not np.all(np.isfinite(f)) or not self._att.n:
+            return
+        roll, pitch = self._att.at_time(s.t_s)[:2]
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        self._f_level[0] += (cp * f[0] + sp * sr * f[1] + sp * cr * f[2], cr * f[1] - sr * f[2])
+        self._f_level[1] += 1
+        self._f_level[2] += f[:2]
 
     def _a_up_at(self, s: ImuSample) -> float:
         f = np.asarray(s.linear_acceleration_m_s2, dtype=float)
@@ -457,7 +480,10 @@ class Pipeline:
                      t_p, n0, e0, math.degrees(yaw0))
         v_odom = self.ekf.vel.velocity if self.ekf.vel.t_s is not None else np.zeros(2)
         with self._timed("icp"):
-            step = self.odometry.process(s.t_s, s.ranges_m, dt_beam, roll, pitch, yaw_g, v_odom, proj)
+            f_sum, f_n, fb_sum = self._f_level
+            f_lvl, f_body = (f_sum / f_n, fb_sum / f_n) if f_n else (None, None)
+            self._f_level = [np.zeros(2), 0, np.zeros(2)]
+            step = self.odometry.process(s.t_s, s.ranges_m, dt_beam, roll, pitch, yaw_g, v_odom, proj, f_lvl, f_body)
         self._t_last_matched = t_p
         self._last_step = step
         self.counts["matched"] += 1
@@ -470,7 +496,8 @@ class Pipeline:
             new_events = self.altitude.events[self._n_events:]
             self._n_events = len(self.altitude.events)
         with self._timed("ekf"):
-            self.ekf.update_odometry(t_p, step.pose, step.match_cov, step.drift_cov, step.ok)
+            self.ekf.update_odometry(t_p, step.pose, step.match_cov, step.drift_cov, step.ok,
+                                     step.velocity_m_s, step.velocity_cov)
             est = self._estimate(t_p, from_scan=True)
         for ev in new_events:
             out.append(FloorOutput(ev))
@@ -503,7 +530,10 @@ class Pipeline:
     def _apply(self, corrections: list[Correction] | None) -> int:
         n = 0
         for c in corrections or []:
-            if self.ekf.correct(c.t_s, c.pose, c.covariance):
+            if isinstance(c, FrameCorrection):
+                self.ekf.shift_frame(c.transform_xy_psi)
+                n += 1
+            elif self.ekf.correct(c.t_s, c.pose, c.covariance):
                 n += 1
         self.counts["corrections"] += n
         return n

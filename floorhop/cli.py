@@ -16,6 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "companion": ("companion.app", "run the companion computer: laser odometry, altitude, EKF 1, MAVLink and Zenoh links"),
     "draw": ("autopilot_sim.world.draw_cli", "draw a building as one PNG per floor"),
     "fly": ("mission.fly", "fly a scenario end to end (sim + companion + MAVSDK) and write a report"),
+    "goto": ("companion.planning.goto_cli", "send the companion a go-to goal (it plans through its map and streams offboard setpoints)"),
     "mission": ("mission.cli", "upload, download, start, clear a mission or show its status through MAVSDK"),
     "replay": ("companion.replay", "run the SLAM pipeline offline on a recorded log (CARMEN, ROS 1/2 bags)"),
     "vocabulary": ("tools.vocabulary_build", "build the visual vocabulary for loop closure from rendered images"),

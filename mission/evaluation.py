@@ -20,6 +20,11 @@ unless named otherwise; positions NED m, times simulated s):
 - ``return_to_start_within_m``: landed on the start floor, horizontally within this of the start.
 - ``no_collision``: no ``collision`` event; ``min_path_length_m``: flown length while airborne;
   ``floors_visited``: each listed floor was flown in; ``max_duration_s``: take-off to landing.
+- map statistics (no expectation; ``stats["maps"]``), per SLAM layer of floor k: the *wall error*,
+  mean (and 90th percentile) distance from the centres of the occupied cells (as saved, ROS
+  trinary 0) to the nearest true wall face of floor k spanning ``MAP_WALL_HEIGHT_M`` above the
+  floor (``Building.true_wall_segments``: faces, caps, jambs; slab edges are not walls), in the map
+  frame as flown (no fit to the truth); and the layer's elevation when the map index gives it.
 
 An expectation that cannot be evaluated (no estimate recorded, never took off) fails, with the
 reason in its ``detail``.
@@ -38,6 +43,7 @@ AIRBORNE_SPEED_M_S = 0.15
 REACH_MARGIN_M = 0.25
 REACH_VERTICAL_M = 0.5
 ARRIVED_SPEED_M_S = 0.05
+MAP_WALL_HEIGHT_M = 1.3  # height above the floor of the wall faces a SLAM layer is measured against
 
 
 @dataclass
@@ -50,6 +56,39 @@ class GridMap:
     resolution_m: float
     origin_xy_m: np.ndarray
     floor: int = 0
+    elevation_m: float | None = None  # the layer's floor elevation (m, up) when the map index gives it
+
+    def occupied_xy_m(self) -> np.ndarray:
+        """Map-frame centres (K, 2) of the occupied cells (image value 0)."""
+        rows, cols = np.nonzero(self.image == 0)
+        h = self.image.shape[0]
+        return self.origin_xy_m + (np.stack([cols, h - 1 - rows], axis=1) + 0.5) * self.resolution_m
+
+
+def distance_to_segments(points_xy: np.ndarray, segments: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Distance (m) from each of ``points_xy`` (N, 2) to the nearest of ``segments`` (K, 2, 2)."""
+    p = np.asarray(points_xy, float).reshape(-1, 2)
+    seg = np.asarray(segments, float).reshape(-1, 2, 2)
+    if len(seg) == 0:
+        return np.full(len(p), np.inf)
+    a, d = seg[:, 0], seg[:, 1] - seg[:, 0]
+    dd = np.maximum((d * d).sum(1), 1e-12)
+    out = np.empty(len(p))
+    for i in range(0, len(p), chunk):
+        q = p[i:i + chunk, None, :] - a[None]
+        s = np.clip(np.einsum("nkj,kj->nk", q, d) / dd, 0.0, 1.0)
+        out[i:i + chunk] = np.sqrt(((q - s[..., None] * d[None]) ** 2).sum(2).min(1))
+    return out
+
+
+def map_wall_error(building, floor: int, occupied_xy_m: np.ndarray, height_m: float = MAP_WALL_HEIGHT_M) -> dict:
+    """Wall error of a map layer of ``floor``: mean / p90 distance (m) from the occupied cell
+    centres ``occupied_xy_m`` (K, 2; map x north, y east) to the floor's true wall faces at
+    ``height_m`` above it, and the number of cells (see the module docstring)."""
+    d = distance_to_segments(occupied_xy_m, building.true_wall_segments(int(floor), height_m))
+    if len(d) == 0:
+        return {"cells": 0, "wall_error_mean_m": None, "wall_error_p90_m": None}
+    return {"cells": int(len(d)), "wall_error_mean_m": float(d.mean()), "wall_error_p90_m": float(np.percentile(d, 90))}
 
 
 @dataclass
@@ -258,6 +297,11 @@ def flight_stats(scenario: Scenario, rec: Recording, building) -> dict:
         if len(d):
             st["autopilot_estimate_error_max_m"] = float(np.linalg.norm(d, axis=1).max())
     st["collisions"] = len(collision_events(rec))
+    if rec.maps:
+        floors = {f.index for f in building.floors}
+        st["maps"] = {str(k): {"elevation_m": gm.elevation_m,
+                               **(map_wall_error(building, k, gm.occupied_xy_m()) if k in floors else {"cells": None})}
+                      for k, gm in sorted(rec.maps.items())}
     return st
 
 

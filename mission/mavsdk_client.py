@@ -155,6 +155,10 @@ class VehicleClient:
         self._text_count = 0
         self._mission_current: tuple[int, int, int] | None = None  # seq, total, MISSION_STATE
         self._armed_bit: bool | None = None
+        self._sim_t_s = math.nan  # the autopilot's clock (time_boot_ms) of its latest stream message
+        self._timeline: list[dict] = []  # STATUSTEXT and MISSION_ITEM_REACHED stamped with that clock
+        self._reached: list[int] = []
+        self._t0_wall = time.monotonic()
 
     # --- connection -----------------------------------------------------------------------
     def connect(self, timeout_s: float | None = None) -> "VehicleClient":
@@ -202,6 +206,12 @@ class VehicleClient:
         self.direct.subscribe_message("MISSION_CURRENT", self._on_mission_current)
         # MAVSDK's armed() lags the first HEARTBEAT by a second or more: read the armed bit too
         self.direct.subscribe_message("HEARTBEAT", self._on_heartbeat)
+        # the autopilot's clock (simulated time in SITL) from its fastest stream, to stamp events:
+        # STATUSTEXT and MISSION_ITEM_REACHED carry no time of their own
+        for name in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"):
+            self.direct.subscribe_message(name, self._on_timed)
+        self.direct.subscribe_message("STATUSTEXT", self._on_statustext_direct)
+        self.direct.subscribe_message("MISSION_ITEM_REACHED", self._on_item_reached)
         # MAVSDK refuses mission transfers until AUTOPILOT_VERSION told it MISSION_INT is supported
         self.wait_until("AUTOPILOT_VERSION", self._version_known, max(0.1, t_end - time.monotonic()))
 
@@ -251,6 +261,59 @@ class VehicleClient:
                 self._armed_bit = bool(int(json.loads(msg.fields_json)["base_mode"]) & MAV_MODE_FLAG_SAFETY_ARMED)
         except (ValueError, KeyError, TypeError):
             pass
+
+    def _on_timed(self, msg, _user_data) -> None:
+        try:
+            if msg.component_id in (0, 1):
+                t = int(json.loads(msg.fields_json)["time_boot_ms"]) * 1e-3
+                if not t < self._sim_t_s:  # two streams: keep the newest
+                    self._sim_t_s = t
+        except (ValueError, KeyError, TypeError):
+            pass
+
+    def _stamp(self, kind: str, **fields) -> None:
+        with self._texts_lock:
+            self._timeline.append({"t_sim_s": None if math.isnan(self._sim_t_s) else round(self._sim_t_s, 3),
+                                   "t_wall_s": round(time.monotonic() - self._t0_wall, 3), "kind": kind, **fields})
+
+    def _on_statustext_direct(self, msg, _user_data) -> None:
+        try:
+            f = json.loads(msg.fields_json)
+            text = f.get("text", "")
+            if isinstance(text, list):  # a char array as numbers
+                text = bytes(int(c) for c in text).decode("ascii", "replace")
+            text = str(text).rstrip("\x00")
+            if int(f.get("chunk_seq", 0) or 0) == 0 or not self._timeline:
+                self._stamp("statustext", text=text, severity=int(f.get("severity", 6)))
+            elif self._timeline[-1].get("kind") == "statustext":  # a continuation chunk
+                self._timeline[-1]["text"] += text
+        except (ValueError, KeyError, TypeError):
+            pass
+
+    def _on_item_reached(self, msg, _user_data) -> None:
+        try:
+            seq = int(json.loads(msg.fields_json)["seq"])
+        except (ValueError, KeyError, TypeError):
+            return
+        self._reached.append(seq)
+        self._stamp("item_reached", seq=seq)
+
+    def sim_time_s(self) -> float:
+        """The autopilot's clock (s since boot; simulated seconds in SITL) of its latest ATTITUDE_QUATERNION
+        or LOCAL_POSITION_NED, NaN before one arrived."""
+        return self._sim_t_s
+
+    def timeline(self) -> list[dict]:
+        """Every STATUSTEXT and MISSION_ITEM_REACHED since connecting, oldest first: ``{"t_sim_s", "t_wall_s",
+        "kind": "statustext"|"item_reached", "text", "severity" | "seq"}``. ``t_sim_s`` is the autopilot's
+        clock of the newest stream message before it (SITL: simulated time, up to one ATTITUDE_QUATERNION
+        period, 20 ms, early); ``t_wall_s`` wall seconds since the client was made."""
+        with self._texts_lock:
+            return [dict(e) for e in self._timeline]
+
+    def items_reached(self) -> list[int]:
+        """Mission item sequence numbers reported reached (MISSION_ITEM_REACHED), in order."""
+        return list(self._reached)
 
     def armed(self) -> bool:
         """Armed, from the autopilot's latest HEARTBEAT (MAVSDK's value until one arrived)."""

@@ -119,6 +119,15 @@ def _read_maps(dirs: list[Path]) -> dict[int, GridMap]:
                 maps[floor] = GridMap(img, float(meta["resolution"]), np.array(o[:2], float), floor)
             except (OSError, KeyError, ValueError, TypeError, yaml.YAMLError, ConfigError) as e:
                 log.warning("map %s skipped: %s", y, e)
+        idx = d / "map_index.yaml"
+        if idx.exists():  # the companion's index: each floor's layer elevation
+            try:
+                for f in (yaml.safe_load(idx.read_text()) or {}).get("floors", []):
+                    gm = maps.get(int(f["floor"]))
+                    if gm is not None and f.get("elevation_m") is not None:
+                        gm.elevation_m = float(f["elevation_m"])
+            except (OSError, KeyError, ValueError, TypeError, AttributeError, yaml.YAMLError) as e:
+                log.warning("map index %s skipped: %s", idx, e)
     return maps
 
 
@@ -356,7 +365,8 @@ def _jsonable(v):
     return v
 
 
-def _markdown(scenario: Scenario, building, m: Metrics, figures: list[str], rec: Recording) -> str:
+def _markdown(scenario: Scenario, building, m: Metrics, figures: list[str], rec: Recording,
+              sections: list[str] | tuple[str, ...] = ()) -> str:
     s = m.stats
     lines = [f"# Flight report: {scenario.name}", "", scenario.description or "", "",
              f"- building: `{building.name}`, start ({scenario.start.north_m:g}, {scenario.start.east_m:g}) on floor "
@@ -379,17 +389,26 @@ def _markdown(scenario: Scenario, building, m: Metrics, figures: list[str], rec:
         if k in s:
             v = s[k]
             lines.append(f"- {text}: {v:.3f}" if isinstance(v, float) else f"- {text}: {v}")
+    for k, mp in (s.get("maps") or {}).items():
+        el = "" if mp.get("elevation_m") is None else f" (layer at {mp['elevation_m']:.3f} m)"
+        if mp.get("wall_error_mean_m") is not None:
+            lines.append(f"- SLAM map of floor {k}{el}: wall error mean {100 * mp['wall_error_mean_m']:.2f} cm, "
+                         f"p90 {100 * mp['wall_error_p90_m']:.2f} cm over {mp['cells']} occupied cells")
     shares = cpu_shares(rec.status)
     if shares:
         lines += ["", "## CPU share per module (% of one core)", ""]
         lines += [f"- {k}: {100 * v:.1f}" for k, v in sorted(shares.items(), key=lambda kv: -kv[1])]
+    for sec in sections:
+        lines += ["", sec.rstrip("\n")]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
 
 
 def write_report(out_dir: str | Path, scenario: Scenario, building, recording: Recording,
-                 metrics: Metrics | None = None) -> Metrics:
-    """Write figures, ``metrics.json`` and ``report.md`` into ``out_dir``; returns the metrics."""
+                 metrics: Metrics | None = None, sections: list[str] | tuple[str, ...] = ()) -> Metrics:
+    """Write figures, ``metrics.json`` and ``report.md`` into ``out_dir``; returns the metrics.
+    ``sections``: extra markdown sections (e.g. ``floorhop fly``'s failsafe run and autopilot
+    events), placed before the figures."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = metrics if metrics is not None else evaluate(scenario, recording, building)
@@ -400,7 +419,7 @@ def write_report(out_dir: str | Path, scenario: Scenario, building, recording: R
     doc.update(building=building.name, scenario_file=scenario.source, flight=scenario.flight, figures=figures,
                cpu_share=cpu_shares(recording.status))
     _atomic_write(out / "metrics.json", json.dumps(_jsonable(doc), indent=2) + "\n")
-    _atomic_write(out / "report.md", _markdown(scenario, building, m, figures, recording))
+    _atomic_write(out / "report.md", _markdown(scenario, building, m, figures, recording, sections))
     log.info("report of %s in %s: %s", scenario.name, out, "PASS" if m.passed else "FAIL")
     return m
 

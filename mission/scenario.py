@@ -36,6 +36,7 @@ NAN = float("nan")
 FLIGHT_MODES = ("mission", "offboard")
 FRAMES = ("local_ned", "relative_alt")
 ENDS = ("land", "hold", "rtl")
+PLANNERS = ("autopilot", "companion")  # who plans the path between mission items (COM_OBS_AVOID 0 / 1)
 
 
 @dataclass(frozen=True)
@@ -109,11 +110,18 @@ class Scenario:
     flight: str = "mission"
     description: str = ""
     sim: dict = field(default_factory=dict)  # dotted SimConfig key -> value
+    planner: str = "autopilot"  # "companion": COM_OBS_AVOID = 1, the autopilot asks the companion for paths
     source: str = "<scenario>"
     lines: dict = field(default_factory=dict, compare=False)  # top-level key -> line
 
     def where(self, line: int) -> str:
         return f"{self.source}:{line}" if line else self.source
+
+    def autopilot_params(self) -> dict[str, int | float]:
+        """Parameters the ground station sets before the mission starts (``planner: companion`` ->
+        COM_OBS_AVOID = 1: in AUTO.MISSION the autopilot flies the companion's
+        TRAJECTORY_REPRESENTATION_WAYPOINTS while its heartbeat is present)."""
+        return {"COM_OBS_AVOID": 1 if self.planner == "companion" else 0}
 
     def sim_overrides(self) -> list[str]:
         """``floorhop sim --set`` values: world, start pose, then the scenario's overrides."""

@@ -9,6 +9,9 @@ down_m or alt_m``). Lines come from PyYAML's composer nodes. The format::
     building: two_floor_office             # a shipped building name or a building YAML path
     start: {north_m: 2.0, east_m: 10.0, floor: 0, yaw_deg: 0}
     flight: mission                        # mission (AUTO.MISSION) | offboard
+    planner: autopilot                     # autopilot (default) | companion: fly sets COM_OBS_AVOID=1
+                                           # before the mission, so the autopilot flies the companion's
+                                           # path (TRAJECTORY_REPRESENTATION_WAYPOINTS); missions only
     sim:                                   # floorhop sim --set overrides, nested or dotted keys
       vehicle.aero.wind.mean_ned_m_s: [1.5, -1.0, 0.0]
     mission:
@@ -45,8 +48,8 @@ from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from floorhop.errors import ConfigError
 from floorhop.yaml_nodes import SchemaMap, compose, node_kind, shipped_names, shipped_path
-from mission.scenario import (ENDS, FLIGHT_MODES, FRAMES, Expectations, MissionSpec, Scenario, StartPose, Waypoint,
-                              override_value)
+from mission.scenario import (ENDS, FLIGHT_MODES, FRAMES, PLANNERS, Expectations, MissionSpec, Scenario, StartPose,
+                              Waypoint, override_value)
 
 log = logging.getLogger(__name__)
 
@@ -171,7 +174,8 @@ class _Parser:
     # -- sections ----------------------------------------------------------------------------
     def scenario(self, root: Node) -> Scenario:
         m = _Map(self, root, "scenario", {"name": True, "description": False, "building": True, "start": True,
-                                          "flight": False, "sim": False, "mission": True, "expect": False})
+                                          "flight": False, "planner": False, "sim": False, "mission": True,
+                                          "expect": False})
         lines = {k: m.line(k) for k in m.items}
         start = self.start(m["start"])
         sim = self.sim(m["sim"]) if "sim" in m else {}
@@ -179,7 +183,11 @@ class _Parser:
                       start=start, mission=self.mission(m["mission"]),
                       expect=self.expect(m["expect"]) if "expect" in m else Expectations(),
                       flight=self.string(m, "flight", "scenario", "mission", FLIGHT_MODES),
+                      planner=self.string(m, "planner", "scenario", "autopilot", PLANNERS),
                       description=self.string(m, "description", "scenario", ""), sim=sim, source=self.src, lines=lines)
+        if sc.planner == "companion" and sc.flight != "mission":
+            self.fail(m["planner"], "scenario", "planner: companion needs flight: mission (the autopilot asks the "
+                      "companion for paths only in AUTO.MISSION)")
         return sc
 
     def start(self, node: Node) -> StartPose:

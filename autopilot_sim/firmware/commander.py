@@ -311,9 +311,28 @@ class Commander:
         self.event(text, SEV_CRITICAL)
 
     # --- failsafe -------------------------------------------------------------------------------------
+    # the modes that already do what a failsafe action asks for (the action then changes nothing)
+    _ALREADY = {Action.DESCEND: (Mode.LAND, Mode.DESCEND), Action.LAND: (Mode.LAND, Mode.DESCEND),
+                Action.RTL: (Mode.RTL, Mode.LAND, Mode.DESCEND),
+                Action.HOLD: (Mode.HOLD, Mode.POSCTL, Mode.LAND, Mode.DESCEND),
+                Action.POSCTL: (Mode.HOLD, Mode.POSCTL, Mode.LAND, Mode.DESCEND)}
+    _DOING = {Mode.LAND: "already landing", Mode.DESCEND: "already descending level", Mode.RTL: "already returning",
+              Mode.HOLD: "already holding", Mode.POSCTL: "already holding position"}
+
+    def _failsafe_text(self, ev: FailsafeEvent) -> str:
+        """The STATUSTEXT of a failsafe event: its reason, unless the vehicle already does something
+        that makes the action a no-op (e.g. "Vision lost: holding" while it descends level), then
+        what it actually does ("Vision lost: already descending level")."""
+        m = self.mode
+        if (ev.reason and ev.cause and self.armed and m in self._ALREADY.get(ev.action, ())
+                and not ev.reason.endswith(self._DOING[m].removeprefix("already "))):
+            return f"{ev.cause}: {self._DOING[m]}"
+        return ev.reason
+
     def _apply_failsafe(self, ev: FailsafeEvent) -> None:
-        if ev.reason:
-            self.event(ev.reason, ev.severity)
+        text = self._failsafe_text(ev)
+        if text:
+            self.event(text, ev.severity)
         a, m = ev.action, self.mode
         if a in (Action.NONE, Action.WARN) or not self.armed:
             return

@@ -5,10 +5,25 @@ Conditions watched each control step, with the parameter that selects the action
 | condition | when | action |
 |---|---|---|
 | position lost | armed in air, local position (xy or z) invalid | DESCEND (level, velocity-only) until landed |
-| vision lost | estimator no longer fusing vision | FH_VIS_LOSS_ACT: 1 hold, land after FH_VIS_HOLD_T; 2 land; 3 hold |
+| vision lost | estimator no longer fusing vision | FH_VIS_LOSS_ACT: 1 hold, land after FH_VIS_HOLD_T; 2 land; 3 hold (see below) |
 | offboard lost | in OFFBOARD, no valid setpoint for COM_OF_LOSS_T | COM_OBL_RC_ACT (0-2: position hold, no sticks here; 3 return; 4 land; 5 hold; 6 terminate; 7 disarm) |
 | GCS lost | a GCS heartbeat was seen, then none for COM_DL_LOSS_T | NAV_DLL_ACT (0 warn; 1 hold; 2 return; 3 land; 5 terminate; 6 disarm), except in the modes of COM_DLL_EXCEPT |
 | companion lost | a compid-191 heartbeat was seen, then none for FH_CMP_LOSS_T | FH_CMP_LOSS_ACT (same values as NAV_DLL_ACT) |
+| crash | the simulator reports an impact that broke the vehicle (:meth:`FailsafeMonitor.on_crash`) | terminate (motors off; PX4's failure detector terminates a crashed vehicle) |
+
+Vision loss and the dead-reckoning timeout (the order of events with the defaults): EKF2 stops
+fusing vision ``ev_timeout_s`` (0.4 s) after the last pose arrived ("Vision lost: holding"), then
+dead-reckons on the IMU; its horizontal position stays valid until EKF2_NOAID_TOUT (1 s) after the
+last vision fusion, so with FH_VIS_HOLD_T = 2 s the hold ends after about 0.6 s, when the position
+is lost: the vehicle descends level ("Position estimate lost: descending level"; Land needs a
+position, and PX4 too degrades Land to Descend without one), and the pending "land after the
+hold" is dropped, since it is already descending. This is PX4's rule for its failsafe hold
+(COM_FAIL_ACT_T): the hold before an action is skipped as soon as the vehicle cannot hold
+position. The hold runs its full FH_VIS_HOLD_T, then lands ("Vision still lost after the hold:
+landing"), only when EKF2_NOAID_TOUT exceeds the vision timeout plus FH_VIS_HOLD_T (PX4's default
+EKF2_NOAID_TOUT is 5 s; ours is 1 s: IMU dead reckoning indoors drifts quickly). A reaction that
+finds the vehicle already landing or descending changes nothing, and its message says so (the
+commander rewrites it from ``FailsafeEvent.cause``).
 
 Actions are raised once, on the rising edge of their condition (PX4: the vehicle stays in the
 failsafe mode after the condition clears until the user switches); position loss is re-asserted on
@@ -66,6 +81,7 @@ class FailsafeEvent:
     action: Action
     reason: str
     severity: int = SEV_CRITICAL
+    cause: str = ""  # the reason's subject ("Vision lost"), for a message when the action changes nothing
 
 
 class LinkMonitor:
@@ -100,6 +116,7 @@ class FailsafeMonitor:
         self.links = LinkMonitor()
         self.active: dict[str, str] = {}  # condition -> reason
         self._vision_land_at_s = math.inf
+        self._crash: str | None = None  # reported and not yet raised
 
     def update(self, t_s: float, est: Estimate | None, armed: bool, in_air: bool, mode_group: str,
                offboard_age_s: float) -> list[FailsafeEvent]:
@@ -115,7 +132,13 @@ class FailsafeMonitor:
 
         edge = self._edge("position_lost", not pos_ok, "no valid local position")
         if not pos_ok and flying:  # re-asserted while it lasts: nothing else can be flown
-            ev.append(FailsafeEvent("position_lost", Action.DESCEND, "Position estimate lost: descending level" if edge == "rise" else ""))
+            if edge == "rise" and math.isfinite(self._vision_land_at_s):
+                # the vision-loss hold cannot go on without a position: it ends here, the level
+                # descent is the landing it was waiting for (no "land after the hold" later)
+                log.info("vision-loss hold cut short by the position loss (EKF2_NOAID_TOUT)")
+                self._vision_land_at_s = math.inf
+            ev.append(FailsafeEvent("position_lost", Action.DESCEND, "Position estimate lost: descending level" if edge == "rise" else "",
+                                    cause="Position estimate lost"))
         elif edge == "fall":
             ev.append(FailsafeEvent("position_lost", Action.NONE, "Local position regained", SEV_INFO))
 
@@ -123,19 +146,23 @@ class FailsafeMonitor:
         if edge == "rise" and flying:
             code = int(g("FH_VIS_LOSS_ACT"))
             act = VIS_ACTION.get(code, Action.LAND)
-            self._vision_land_at_s = t_s + float(g("FH_VIS_HOLD_T")) if code == 1 else math.inf
-            ev.append(FailsafeEvent("vision_lost", act, f"Vision lost: {'holding' if act == Action.HOLD else 'landing'}"))
+            # no hold timer without a position: the vehicle is descending level already
+            self._vision_land_at_s = t_s + float(g("FH_VIS_HOLD_T")) if code == 1 and pos_ok else math.inf
+            ev.append(FailsafeEvent("vision_lost", act, f"Vision lost: {'holding' if act == Action.HOLD else 'landing'}",
+                                    cause="Vision lost"))
         elif edge == "fall":
             self._vision_land_at_s = math.inf
             ev.append(FailsafeEvent("vision_lost", Action.NONE, "Vision regained", SEV_INFO))
         if not vis_ok and flying and t_s >= self._vision_land_at_s:
             self._vision_land_at_s = math.inf
-            ev.append(FailsafeEvent("vision_lost", Action.LAND, "Vision still lost: landing"))
+            ev.append(FailsafeEvent("vision_lost", Action.LAND, "Vision still lost after the hold: landing",
+                                    cause="Vision still lost after the hold"))
 
         of_lost = mode_group == "offboard" and offboard_age_s > float(g("COM_OF_LOSS_T"))
         if self._edge("offboard_lost", of_lost, "offboard setpoints lost") == "rise" and armed:
             act = OBL_ACTION[int(g("COM_OBL_RC_ACT"))]
-            ev.append(FailsafeEvent("offboard_lost", act, f"Offboard setpoints lost: {act.name.lower()}"))
+            ev.append(FailsafeEvent("offboard_lost", act, f"Offboard setpoints lost: {act.name.lower()}",
+                                    cause="Offboard setpoints lost"))
 
         for cond, age, timeout, act_param, what in (
             ("gcs_lost", self.links.gcs_age_s(t_s), float(g("COM_DL_LOSS_T")), "NAV_DLL_ACT", "GCS connection"),
@@ -150,13 +177,23 @@ class FailsafeMonitor:
                 ev.append(FailsafeEvent(cond, act, f"{what} lost", SEV_CRITICAL if act > Action.WARN else SEV_WARNING))
             elif edge == "fall":
                 ev.append(FailsafeEvent(cond, Action.NONE, f"{what} regained", SEV_INFO))
+        if self._crash is not None:
+            text, self._crash = self._crash, None
+            self.active["crash"] = f"crashed ({text}): restart the autopilot"
+            ev.append(FailsafeEvent("crash", Action.TERMINATE, f"Crash detected ({text}): motors stopped"))
         ev.sort(key=lambda e: e.action)
         return ev
+
+    def on_crash(self, t_s: float, text: str) -> None:
+        """The vehicle crashed at ``t_s`` (``text``: what it hit, how fast): raised at the next
+        :meth:`update` as a TERMINATE; the condition stays (no arming until a restart)."""
+        log.warning("crash reported at t=%.3f s: %s", t_s, text)
+        self._crash = str(text)
 
     # --- queries for the commander ---------------------------------------------------------------
     def blocks_arming(self) -> str:
         """The reason arming must be refused, or ''."""
-        for cond in ("position_lost", "vision_lost", "offboard_lost"):
+        for cond in ("crash", "position_lost", "vision_lost", "offboard_lost"):
             if cond in self.active:
                 return self.active[cond]
         if "gcs_lost" in self.active and int(self.p.get("NAV_DLL_ACT")) != 0:

@@ -261,7 +261,8 @@ _I, _R = MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
 OBL_ACTIONS = {0: "Position mode", 1: "Altitude mode", 2: "Stabilized", 3: "Return mode", 4: "Land mode",
                5: "Hold mode", 6: "Terminate", 7: "Disarm"}
 DLL_ACTIONS = {0: "Disabled", 1: "Hold mode", 2: "Return mode", 3: "Land mode", 5: "Terminate", 6: "Disarm"}
-VIS_LOSS_ACTIONS = {1: "Hold, then land after FH_VIS_HOLD_T", 2: "Land", 3: "Hold until vision returns"}
+VIS_LOSS_ACTIONS = {1: "Hold, then land after FH_VIS_HOLD_T (descend level sooner if the position times out)", 2: "Land",
+                    3: "Hold until vision returns (descend level once the position times out)"}
 HGT_REF = {0: "Barometric pressure", 2: "Range sensor", 3: "Vision"}
 _HGT_FROM_CFG = {"baro": 0, "range": 2, "vision": 3}
 BOOLEAN = {0: "Disabled", 1: "Enabled"}
@@ -324,10 +325,10 @@ def default_param_defs(position: PositionControlConfig | None = None, ekf: EkfCo
         ParamDef("EKF2_EVA_NOISE", _R, _EKF.ev_yaw_noise_rad, 0.0001, 1.0, "rad", "Vision yaw noise when the message has no covariance"),
         ParamDef("EKF2_EVP_GATE", _R, _EKF.ev_pos_gate, 1.0, 100.0, "SD", "Vision position innovation gate"),
         ParamDef("EKF2_BARO_NOISE", _R, _EKF.baro_noise_m, 0.001, 20.0, "m", "Barometric height noise"),
-        ParamDef("EKF2_NOAID_TOUT", _I, int(round(_EKF.noaid_timeout_s * 1e6)), 0, 30_000_000, "us", "Horizontal dead reckoning is valid this long after the last position fusion"),
+        ParamDef("EKF2_NOAID_TOUT", _I, int(round(_EKF.noaid_timeout_s * 1e6)), 0, 30_000_000, "us", "Horizontal dead reckoning is valid this long after the last position fusion; then the position is lost and the vehicle descends level (PX4 default 5 s; 1 s here, IMU-only drift indoors). A vision-loss hold (FH_VIS_LOSS_ACT 1, 3) lasts at most this minus the EKF vision timeout (0.4 s)"),
         # --- floorhop failsafes --------------------------------------------------------------
-        ParamDef("FH_VIS_LOSS_ACT", _I, 1, 1, 3, "", "Vision loss action (never a fly-away: without a position the vehicle descends level)", VIS_LOSS_ACTIONS),
-        ParamDef("FH_VIS_HOLD_T", _R, 2.0, 0.0, 60.0, "s", "Vision loss with FH_VIS_LOSS_ACT 1: hold this long, then land"),
+        ParamDef("FH_VIS_LOSS_ACT", _I, 1, 1, 3, "", "Vision loss action, taken when EKF2 stops fusing vision (0.4 s after the last pose). Never a fly-away: once the dead-reckoned position times out (EKF2_NOAID_TOUT after the last fusion) the vehicle descends level whatever the action, as PX4 skips its failsafe hold when it cannot hold position", VIS_LOSS_ACTIONS),
+        ParamDef("FH_VIS_HOLD_T", _R, 2.0, 0.0, 60.0, "s", "Vision loss with FH_VIS_LOSS_ACT 1: hold this long, then land. The hold ends sooner, with a level descent and no later landing action, when the position times out first: with the defaults (EKF2_NOAID_TOUT 1 s) after about 0.6 s; a full hold needs EKF2_NOAID_TOUT > 0.4 s + FH_VIS_HOLD_T"),
         ParamDef("FH_CMP_LOSS_T", _R, 2.0, 0.2, 60.0, "s", "Companion (compid 191) heartbeat loss time"),
         ParamDef("FH_CMP_LOSS_ACT", _I, 1, 0, 6, "", "Companion loss failsafe action", DLL_ACTIONS),
         ParamDef("FH_PLN_TOUT", _R, 0.5, 0.05, 5.0, "s", "Mission with path planner: hold when no planner answer came for this long (PX4: 0.5 s)"),

@@ -8,7 +8,8 @@ Camera model: OpenCV/ROS optical frame (x right, y down, z forward), square pixe
 y = body z), pitched up by ``pitch_deg``, at ``offset_frd_m``.
 
 Grey level of a pixel: ``texture(u, v) * shade(surface) / (1 + (d / falloff)^2) * exp(g(t))``
-plus Gaussian read noise, clipped to 0-255; ``background`` where nothing is hit within
+plus Gaussian read noise (std ``noise_sigma_dn``, drawn per pixel from a table of 65,536 normal
+quantiles by a uniform 16-bit index), clipped to 0-255; ``background`` where nothing is hit within
 ``max_range_m`` (surface code 0, infinite range). ``g`` (log exposure gain) is a stationary Ornstein-Uhlenbeck process (std
 ``exposure_sigma``, correlation time ``exposure_time_constant_s``) stepped at each frame's time.
 The per-pixel ray directions are computed once; a frame is one matrix product, one cast of all
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from scipy.special import ndtri
 
 from autopilot_sim.sensors.config import CameraConfig
 from autopilot_sim.sensors.laser import RayCaster
@@ -36,6 +38,7 @@ TextureFn = Callable[[np.ndarray, np.ndarray, np.ndarray, int], np.ndarray]
 
 # optical frame axes expressed in the body frame FRD (columns: x right, y down, z forward)
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+NOISE_LEVELS = 1 << 16  # quantiles of the read-noise table (drawn with uint16)
 
 
 @dataclass(frozen=True)
@@ -102,6 +105,11 @@ class Camera:
         self._shade = np.array([0.0, cfg.shade_wall, cfg.shade_floor, cfg.shade_ceiling, cfg.shade_obstacle], dtype=np.float32)
         self._background = np.array([255.0 * cfg.background, 0.0, 0.0, 0.0, 0.0], dtype=np.float32)
         self._inv_falloff2 = np.float32(1.0 / cfg.falloff_m**2)
+        # read noise: N(0, sigma^2) by inverse CDF, sigma times the 65,536 quantiles of the
+        # standard normal at (k + 1/2) / 65,536 (|x| <= 4.3 sigma), picked by uniform 16-bit draws
+        # (a fifth of the cost of standard_normal per pixel)
+        q = (np.arange(NOISE_LEVELS) + 0.5) / NOISE_LEVELS
+        self._noise_dn = (cfg.noise_sigma_dn * ndtri(q)).astype(np.float32)
         self.log_gain = cfg.exposure_sigma * float(rng.standard_normal())  # start in the stationary law
         self._t_last: float | None = None
 
@@ -141,9 +149,7 @@ class Camera:
         img += self._background.take(surface)
         img *= gain
         if cfg.noise_sigma_dn > 0:
-            noise = self._rng.standard_normal(img.shape[0], dtype=np.float32)
-            noise *= np.float32(cfg.noise_sigma_dn)
-            img += noise
+            img += self._noise_dn.take(self._rng.integers(0, len(self._noise_dn), img.shape[0], dtype=np.uint16))
         img += np.float32(0.5)
         np.clip(img, 0.0, 255.0, out=img)
         return img.astype(np.uint8).take(self._to_image).reshape(intr.height, intr.width)

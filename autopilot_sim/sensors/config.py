@@ -13,7 +13,8 @@ Defaults and where they come from:
 - Barometer: an MS5611-class sensor (about 1.5 Pa rms at its highest oversampling, i.e. about
   12 cm), an indoor drift as a slow random walk, origin elevation 12 m (Philadelphia).
 - Laser: Hokuyo UTM-30LX (270 deg in 1081 steps of 0.25 deg, 40 Hz, 0.1-30 m, +-10 mm below
-  10 m and +-30 mm beyond per its datasheet), with mirrors as in the paper (Sect. II).
+  10 m and +-30 mm beyond per its datasheet), with mirrors as in the paper (Sect. II); no faults
+  unless scheduled (``faults``, failure injection: ``sensors/laser_faults.py``).
 - Camera: a global-shutter mono camera as on the paper's vehicle, 376x240 (752x480 binned).
 """
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from autopilot_sim.sensors.laser_faults import LaserFault
 from floorhop.config import Section, param
 
 
@@ -85,6 +87,7 @@ class LaserConfig(Section):
     offset_frd_m: tuple[float, float, float] = param((0.0, 0.0, 0.0), "laser centre in the body frame (FRD)", "m")
     mount_rpy_deg: tuple[float, float, float] = param((0.0, 0.0, 0.0), "laser frame orientation relative to the body (roll, pitch, yaw, ZYX)", "deg")
     intensities: bool = param(False, "fill LaserScan.intensities (surface-kind reflectivity over range); empty otherwise")
+    faults: list[LaserFault] = param([], "scheduled faults: beams that return nothing (+inf) in a time window, e.g. [{start_s: 20, duration_s: 6, beams: mirror}] (see sensors/laser_faults.py)")
 
 
 class CameraConfig(Section):

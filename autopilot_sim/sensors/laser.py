@@ -24,6 +24,9 @@ Frames and conventions
   is ``+inf``; a return closer than range_min is ``-inf``.
 - Noise: Gaussian, std ``noise_sigma_near_m`` below ``noise_switch_range_m`` and
   ``noise_sigma_far_m`` at and beyond it.
+- Faults (failure injection, ``faults``): scheduled windows in which a group of beams returns
+  nothing (``+inf``), e.g. the down mirror; see ``sensors/laser_faults.py``. They draw no random
+  numbers, so a run with faults has the same noise as one without.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from autopilot_sim.sensors.config import LaserConfig
+from autopilot_sim.sensors.laser_faults import LaserFaults
 from floorhop.scan import LaserScanData  # noqa: F401  (re-exported: the scan type the simulator publishes)
 from floorhop.laser_head import LaserHead
 
@@ -87,6 +91,7 @@ class Laser:
         self._angle_min = math.radians(cfg.angle_min_deg)
         self._angle_max = self._angle_min + inc * (cfg.beams - 1)
         self._inc = inc
+        self.faults = LaserFaults(self.head, cfg.faults)
 
     def beam_times_s(self, t_start_s: float) -> np.ndarray:
         """Measurement time (s) of every beam of the scan starting at t_start_s."""
@@ -96,7 +101,8 @@ class Laser:
         """Sweep one scan starting at t_start_s (s). ``pose_at(times_s (N,))`` returns the true
         body positions (N, 3, NED, m) and attitudes R_world_body (N, 3, 3) at those times."""
         cfg, n = self.cfg, self.cfg.beams
-        pos, R = pose_at(self.beam_times_s(t_start_s))
+        times = self.beam_times_s(t_start_s)
+        pos, R = pose_at(times)
         pos, R = np.asarray(pos, dtype=float), np.asarray(R, dtype=float)
         if pos.shape != (n, 3) or R.shape != (n, 3, 3):
             raise ValueError(f"Laser.scan: pose_at must return ({n}, 3) positions and ({n}, 3, 3) rotations, got {pos.shape} and {R.shape}")
@@ -105,6 +111,8 @@ class Laser:
         hits = self.caster.cast(origins, dirs, cfg.range_max_m + 0.5)
         true_r = np.asarray(hits.range_m, dtype=float) + self._path_offset_m
         ranges = self._measure(true_r)
+        if self.faults:
+            ranges[self.faults.lost(times)] = np.inf  # no return (REP 117), as a failed mirror/laser reports
         intensities = None
         if cfg.intensities:
             surf = np.asarray(hits.surface, dtype=np.int64)

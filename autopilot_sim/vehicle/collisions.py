@@ -18,7 +18,10 @@ recorded again), so resting on a floor for minutes is one landing and no collisi
 floor contact model of ``Quadrotor`` zeroes the vertical velocity and levels the airframe in
 the step that touches down, so the touchdown speed and tilt are taken as the larger of this
 check's and the previous check's: call :meth:`check` after every physics step (or at a steady
-rate of at least the control rate). Every collision makes the flight fail
+rate of at least the control rate), before the contact response (``contact.py``) pushes the
+vehicle back out, so that the record has the place and approach speed of the impact. Contacts are
+physical (walls, ceilings and obstacles push back, see ``contact.py``), but every collision still
+makes the flight fail
 (:attr:`CollisionMonitor.failed`); the simulator reports ``monitor.collisions``.
 """
 

@@ -145,6 +145,15 @@ class CollisionConfig(Section):
                                          gt=0.0)
     max_landing_tilt_deg: float = param(15.0, "floor contact tilted more than this is a crash", unit="deg",
                                         gt=0.0, le=90.0)
+    # contact response (``vehicle/contact.py``): walls, ceilings and obstacles push back
+    restitution: float = param(0.3, "fraction of the approach speed the vehicle bounces back with from a wall, "
+                               "ceiling or obstacle (0: sticks, 1: elastic)", ge=0.0, le=1.0)
+    wall_friction: float = param(0.5, "Coulomb friction coefficient of an impact: the tangential speed lost is at "
+                                 "most this times the normal speed change", ge=0.0, le=5.0)
+    crash_speed_m_s: float = param(1.5, "an impact faster than this (approach speed, any surface) crashes the "
+                                   "vehicle: motors stop, it falls to the floor and the firmware is told",
+                                   unit="m/s", gt=0.0)
+    crash_stops_motors: bool = param(True, "a crash stops the motors for the rest of the run (broken propellers)")
 
 
 class VehicleConfig(Section):

@@ -48,13 +48,18 @@ the ground reads ``-g`` along body z; a touchdown shows up as a one-step impulse
 the *mean* specific force over the steps since it was last read (an integrating accelerometer, whose
 delta velocity is exact): an IMU sampled at a lower rate than the physics (250 Hz on 500 Hz) then
 sees a one-step impulse with its true delta velocity, not twice it or nothing, as a point sample of
-the last step would (which made EKF 2 lose the height for ~1 s at every touchdown). Walls and
-ceilings do not push back: touching them is a crash, recorded by ``collisions.CollisionMonitor``.
+the last step would (which made EKF 2 lose the height for ~1 s at every touchdown).
+
+Walls, ceilings and obstacles: :meth:`Quadrotor.apply_contact` projects the body out of a surface
+along its normal and removes the velocity into it (restitution and Coulomb friction), as a rigid
+body in Gazebo does; ``contact.py`` finds the contacts from the building's proximity and the
+simulator applies them after each step (``collisions.CollisionMonitor`` still records each one).
 
 API::
 
     quad = Quadrotor(params, state=None)            # state default: at rest at the origin, level
     s = quad.step(motor_cmd, dt_s, f_ext_ned_n=None, tau_ext_frd_nm=None, floor_z_ned_m=inf)
+    quad.apply_contact(normal_ned, depth_m, restitution=0.0, friction=0.0)   # -> approach speed (m/s)
     quad.specific_force_frd_m_s2; quad.rotor_thrust_n; quad.hover_command(); quad.state
     resting_state(params, north_m, east_m, floor_z_ned_m, yaw_rad=0.0)
 """
@@ -304,6 +309,42 @@ class Quadrotor:
         self._sf_dt += dt_s
         return QuadrotorState(np.array(self._p), np.array(self._v), np.array(self._q), np.array(self._w),
                               np.array(r), on_ground)
+
+    def apply_contact(self, normal_ned, depth_m: float, restitution: float = 0.0, friction: float = 0.0) -> float:
+        """Resolve a contact with a wall, ceiling, floor or obstacle (``contact.py`` finds them).
+
+        Moves the body ``depth_m`` (m, >= 0) along ``normal_ned`` (unit, NED, from the surface
+        towards the vehicle) out of the surface; when it moves into it (``v . n < 0``), the normal
+        velocity is reversed and scaled by ``restitution`` (0..1) and Coulomb friction takes at most
+        ``friction`` times the normal speed change off the tangential velocity. The velocity change
+        is an impulse the accelerometer measures (it enters :attr:`specific_force_frd_m_s2`); the
+        position change is not (the contact is resolved as if it had begun on time). Returns the
+        approach speed into the surface (m/s, >= 0)."""
+        nx, ny, nz = _vec(normal_ned, 3, "normal_ned")
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if not (math.isfinite(nn) and nn > 1e-9):
+            raise ValueError(f"normal_ned must be a finite non-zero vector, got {normal_ned!r}")
+        if not (depth_m >= 0.0 and math.isfinite(depth_m)):
+            raise ValueError(f"depth_m must be >= 0 and finite, got {depth_m!r}")
+        nx, ny, nz = nx / nn, ny / nn, nz / nn
+        p = self._p
+        self._p = [p[0] + nx * depth_m, p[1] + ny * depth_m, p[2] + nz * depth_m]
+        vx, vy, vz = self._v
+        vn = vx * nx + vy * ny + vz * nz
+        if vn >= 0.0:
+            return 0.0
+        dvn = -(1.0 + restitution) * vn  # normal speed change (> 0)
+        tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
+        vt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        k = max(0.0, 1.0 - friction * dvn / vt) if vt > 1e-12 else 0.0
+        nvx, nvy, nvz = tx * k - restitution * vn * nx, ty * k - restitution * vn * ny, tz * k - restitution * vn * nz
+        bx, by, bz = _to_body(self._q, nvx - vx, nvy - vy, nvz - vz)
+        a = self._sf_sum
+        a[0] += bx
+        a[1] += by
+        a[2] += bz
+        self._v = [nvx, nvy, nvz]
+        return -vn
 
     def _gravity_reaction(self) -> list[float]:
         return _to_body(self._q, 0.0, 0.0, -self._g)

@@ -111,15 +111,17 @@ def _cast_sorted(scene: CastScene, R: Rays, max_range_m: float, vertical, typ, i
                                    float(r_hi.max()), N_BINS, False, band)
         cand = candidates(prims, key, s_lo, s_hi, r_hi)
         if cand is not None:
-            cols32 = {k: [c.astype(_F) for c in P["cols"]] for k, P in prims.items()}
+            cols32 = {k: P["cols"].astype(_F) for k, P in prims.items()}
             _test_candidates(prims, cols32, cand, roff, counts, r_hi, dx, dy, de, rho, bt, btype, bid)
     typ[perm], ids[perm] = btype, bid  # back to the callers' order
 
 
 def _slabs(scene: CastScene, ox: float, oy: float, oe: float, dx, dy, de, bt, btype, bid) -> None:
     """The large horizontal surfaces for rays from one origin (``cast_slabs`` in float32)."""
+    initial = bt[0]  # every ray's best so far: the range
     for going_down, order in ((True, scene.up_order), (False, scene.down_order)):
         act = np.flatnonzero(de < 0) if going_down else np.flatnonzero(de > 0)
+        first = True  # no hit yet on this side (the rays of the two sides are disjoint)
         for k in order:
             if not len(act):
                 break
@@ -128,7 +130,8 @@ def _slabs(scene: CastScene, ox: float, oy: float, oe: float, dx, dy, de, bt, bt
                 continue  # behind the origin
             # (np.compress and take: boolean-mask indexing is several times slower)
             t = (z - oe) / de.take(act)
-            near = t < bt.take(act)  # a ray leaves when the plane is beyond its best hit
+            near = t < (initial if first else bt.take(act))  # a ray leaves when the plane is beyond its best hit
+            first = False
             near &= t > T_MIN
             ci, tc = np.compress(near, act), np.compress(near, t)
             x = dx.take(ci)
@@ -173,15 +176,16 @@ def _test_candidates(prims, cols32, cand, roff, counts, r_hi, dx, dy, de, rho, b
             ends = np.cumsum(lens)
             rays = np.arange(int(ends[-1]), dtype=np.int64) + np.repeat(r0[cc] - (ends - lens), lens)
             p = pos[cc]
-            t = KERNELS[t_](dx[rays], dy[rays], de[rays], [np.repeat(col[p], lens) for col in cols32[t_]], None)
-            win = np.flatnonzero(t < bt[rays])
+            # (take: faster than fancy indexing)
+            t = KERNELS[t_](dx.take(rays), dy.take(rays), de.take(rays), np.repeat(cols32[t_][:, p], lens, axis=1), None)
+            win = np.flatnonzero(t < bt.take(rays))
             if len(win):
-                r = rays[win]
-                tw = t[win]
+                r = rays.take(win)
+                tw = t.take(win)
                 bt[r] = tw
                 btype[r] = t_
-                bid[r] = np.repeat(P["index"][p], lens)[win]
-                tw *= rho[r]
+                bid[r] = np.repeat(P["index"].take(p), lens).take(win)
+                tw *= rho.take(r)
                 reach[r] = tw
         # the bins' farthest reach after this rank (over all their rays)
         starts = roff[bins]
@@ -207,46 +211,77 @@ def panel_origin_cols(scene: CastScene, ox: float, oy: float, oe: float) -> tupl
     return ax * ey - ay * ex, ex, ey, c["uc"] + ox * c["ux"] + oy * c["uy"], c["ux"], c["uy"], oe - c["base"]
 
 
+def plane_table(scene: CastScene, ox: float, oy: float, oe: float) -> np.ndarray:
+    """Per primitive (rows by lookup-table entry ``lut_off[type] + id``), for rays from (ox, oy,
+    oe): the hit of a panel, slab or quad is a plane's, ``t = A / (Bx dx + By dy + Be de)``,
+    ``u = U0 + t (Ux dx + Uy dy)``, ``v = V0 + t (Vy dy + Ve de)``. Columns (A, Bx, By, Be, U0,
+    Ux, Uy, V0, Vy, Ve); the coefficients that are 0 or 1 make every formula the per-type one of
+    ``hit_attributes`` to the bit (panels: ``t = cross(a - o, e) / cross(d, e)``; horizontal
+    surfaces: ``t = (z - oe) / de``, u, v the plan position). A is NaN for the other types."""
+    off = scene.lut_off
+    tab = np.zeros((10, len(scene.lut_surface)))
+    tab[0] = np.nan
+    tab[3] = 1.0  # Be: den = de unless set
+    a0, a1 = int(off[T_PANEL]), int(off[T_PANEL + 1])
+    if a1 > a0:
+        c = panel_origin_cols(scene, ox, oy, oe)
+        rows = tab[:, a0:a1]
+        rows[0], rows[1], rows[2], rows[3] = c[0], c[2], -c[1], 0.0
+        rows[4], rows[5], rows[6], rows[7], rows[9] = c[3], c[4], c[5], c[6], 1.0
+    for k, z in ((T_QUAD, scene.qz), (T_SLAB, scene.slab_z)):
+        a0, a1 = int(off[k]), int(off[k + 1])
+        if a1 > a0:
+            rows = tab[:, a0:a1]
+            rows[0] = z - oe
+            rows[4], rows[5], rows[7], rows[8] = ox, 1.0, oy, 1.0
+    return tab
+
+
 def _exact_hits(scene: CastScene, R: Rays, typ, ids, max_range_m: float) -> RayHits:
     """Hit attributes of rays ``R`` whose nearest primitives are (type ``typ``, id ``ids``), with
     the ray parameter recomputed in float64 by the general caster's formulas (``hit_attributes``
-    on its ``t`` gives the same values); a hit that float64 puts beyond ``max_range_m`` is dropped."""
-    n = len(typ)
-    t = np.full(n, np.inf)
-    u = np.zeros(n)
-    v = np.zeros(n)
+    on its ``t`` gives the same values): panels, slabs and quads in one pass through
+    :func:`plane_table`; a hit that float64 puts beyond ``max_range_m`` is dropped."""
     ox, oy, oe = R.ox, R.oy, R.oe
-    for k in np.flatnonzero(np.bincount(typ, minlength=T_SPH + 1)[1:]) + 1:
-        s = np.flatnonzero(typ == k)
-        j = ids.take(s).astype(np.intp)  # (int32 fancy indices are several times slower)
-        dx, dy, de = R.dx.take(s), R.dy.take(s), R.de.take(s)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            if k == T_PANEL:
-                # per panel: cross(a - o, e), e, and u, v of the plan origin, so that per ray
-                # t = cross(a - o, e) / cross(d, e), u = u0 + t d . (ux, uy), v = v0 + t de
-                c = panel_origin_cols(scene, ox, oy, oe)
-                ex, ey = c[1].take(j), c[2].take(j)
-                ts = c[0].take(j) / (dx * ey - dy * ex)
-                u[s] = c[3].take(j) + ts * (dx * c[4].take(j) + dy * c[5].take(j))
-                v[s] = c[6].take(j) + ts * de
-            elif k in (T_SLAB, T_QUAD):
-                ts = ((scene.slab_z if k == T_SLAB else scene.qz).take(j) - oe) / de
-                u[s], v[s] = ox + ts * dx, oy + ts * dy
-            else:
-                if k == T_CYL:
-                    g = (scene.cc[j, 0] - ox, scene.cc[j, 1] - oy, scene.cr[j], scene.czl[j] - oe, scene.czh[j] - oe)
-                    cxy, rad, base = scene.cc[j], scene.cr[j], scene.building.cylinders.base_m[j]
-                else:
-                    g = (scene.sc[j, 0] - ox, scene.sc[j, 1] - oy, scene.sc[j, 2] - oe, scene.sr[j])
-                    cxy, rad, base = scene.sc[j, :2], scene.sr[j], scene.building.spheres.base_m[j]
-                ts = KERNELS[k](dx, dy, de, g, None)
-                x, y = ox + ts * dx, oy + ts * dy
-                u[s] = np.arctan2(y - cxy[:, 1], x - cxy[:, 0]) * rad
-                v[s] = (oe + ts * de) - base
-        t[s] = ts
-    gone = np.flatnonzero(~(t <= max_range_m) & (typ != T_NONE))  # beyond the range in float64
-    if len(gone):
-        typ[gone], t[gone], u[gone], v[gone] = T_NONE, np.inf, 0.0, 0.0
+    dx, dy, de = R.dx, R.dy, R.de
     lut = scene.lut_off.take(typ)
     lut += ids
-    return RayHits(range_m=t, surface=scene.lut_surface[lut], texture=scene.lut_texture[lut], u_m=u, v_m=v)
+    # contiguous columns (a row gather is cheaper, but arithmetic on its strided columns is not)
+    A, Bx, By, Be, U0, Ux, Uy, V0, Vy, Ve = (c.take(lut) for c in plane_table(scene, ox, oy, oe))
+    with np.errstate(divide="ignore", invalid="ignore"):  # in place: no temporaries
+        den = np.multiply(Bx, dx, out=Bx)
+        den += np.multiply(By, dy, out=By)
+        den += np.multiply(Be, de, out=Be)
+        t = np.divide(A, den, out=A)
+        w = np.multiply(Ux, dx, out=Ux)
+        w += np.multiply(Uy, dy, out=Uy)
+        w *= t
+        u = np.add(U0, w, out=U0)
+        w = np.multiply(Vy, dy, out=Vy)
+        w += np.multiply(Ve, de, out=Ve)
+        w *= t
+        v = np.add(V0, w, out=V0)
+    counts = np.bincount(typ, minlength=T_SPH + 1)
+    for k in (T_CYL, T_SPH):
+        if not counts[k]:
+            continue
+        s = np.flatnonzero(typ == k)
+        j = ids.take(s).astype(np.intp)  # (int32 fancy indices are several times slower)
+        sdx, sdy, sde = dx.take(s), dy.take(s), de.take(s)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if k == T_CYL:
+                g = (scene.cc[j, 0] - ox, scene.cc[j, 1] - oy, scene.cr[j], scene.czl[j] - oe, scene.czh[j] - oe)
+                cxy, rad, base = scene.cc[j], scene.cr[j], scene.building.cylinders.base_m[j]
+            else:
+                g = (scene.sc[j, 0] - ox, scene.sc[j, 1] - oy, scene.sc[j, 2] - oe, scene.sr[j])
+                cxy, rad, base = scene.sc[j, :2], scene.sr[j], scene.building.spheres.base_m[j]
+            ts = KERNELS[k](sdx, sdy, sde, g, None)
+            x, y = ox + ts * sdx, oy + ts * sdy
+            u[s] = np.arctan2(y - cxy[:, 1], x - cxy[:, 0]) * rad
+            v[s] = (oe + ts * sde) - base
+        t[s] = ts
+    # no hit (NaN), or beyond the range in float64
+    gone = np.flatnonzero(~(t <= max_range_m))
+    if len(gone):
+        t[gone], u[gone], v[gone], lut[gone] = np.inf, 0.0, 0.0, 0  # entry 0: no surface
+    return RayHits(range_m=t, surface=scene.lut_surface.take(lut), texture=scene.lut_texture.take(lut), u_m=u, v_m=v)

@@ -11,7 +11,7 @@ import numpy as np
 
 from autopilot_sim.world.primitives import SURFACE_NONE, SURFACE_OBSTACLE, Building, HorizontalSurface
 from autopilot_sim.world.raycast_kernels import T_CYL, T_NONE, T_PANEL, T_PIECE, T_QUAD, T_SLAB, T_SPH
-from autopilot_sim.world.region_grid import RegionGrid
+from autopilot_sim.world.region_grid import RegionGrid, RegionGridSet
 
 PIECE_M = 1.5  # long panels are cut into pieces of at most this length (tighter culling)
 
@@ -88,6 +88,9 @@ class CastScene:
         nrm = np.stack([e[..., 1], -e[..., 0]], axis=-1)  # outward normals of CCW quads
         nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)
         self.qn, self.qw = nrm, np.einsum("qkd,qkd->qk", nrm, c)
+        # the same as rows (edge normals n0x, n0y, n1x, ... and offsets), for the culling
+        self.qn_cols = np.ascontiguousarray(nrm.reshape(len(c), 8).T)
+        self.qw_cols = np.ascontiguousarray(self.qw.T)
         self.qctr = c.mean(axis=1) if len(c) else np.zeros((0, 2))
         self.qrad = np.linalg.norm(c - self.qctr[:, None, :], axis=-1).max(axis=1) if len(c) else np.zeros(0)
         self.qz, self.qf = q.z_m.astype(float), q.facing.astype(float)
@@ -102,6 +105,7 @@ class CastScene:
     def _init_slabs(self, building: Building) -> None:
         self.slabs: list[HorizontalSurface] = list(building.slabs)
         self.grids = [RegionGrid(s.outline, s.holes) for s in self.slabs]
+        self.grid_set = RegionGridSet(self.grids)
         self.slab_z = np.array([s.z_m for s in self.slabs], dtype=float)
         self.slab_up = np.array([s.facing > 0 for s in self.slabs], dtype=bool)
         self.up_order = [int(i) for i in np.argsort(-self.slab_z) if self.slab_up[i]]  # for rays going down
@@ -127,6 +131,7 @@ class CastScene:
         sn = np.stack([se[..., 1], -se[..., 0]], axis=-1)
         sn /= np.maximum(np.linalg.norm(sn, axis=-1, keepdims=True), 1e-12)
         self.solid_n, self.solid_w = sn, np.einsum("skd,skd->sk", sn, sc)
+        self._solid_nx, self._solid_ny = np.ascontiguousarray(sn[..., 0]), np.ascontiguousarray(sn[..., 1])
         self.solid_zl, self.solid_zh = so.z_lo_m, so.z_hi_m
         fl = list(building.floors)
         ranges = [(fl[0].elevation_m - 1.0, fl[0].elevation_m)]  # the ground slab (and below)
@@ -172,8 +177,9 @@ class CastScene:
         if len(self.solid_zl):
             zin = (e >= self.solid_zl - eps) & (e <= self.solid_zh + eps)
             if zin.any():
-                n, w = self.solid_n[zin], self.solid_w[zin]
-                if np.any(np.all(n[..., 0] * x + n[..., 1] * y <= w + eps, axis=1)):
+                d = self._solid_nx * x
+                d += self._solid_ny * y
+                if np.any((d <= self.solid_w + eps).all(axis=1) & zin):
                     return True
         if len(self.cr):
             d = np.hypot(self.cc[:, 0] - x, self.cc[:, 1] - y)

@@ -172,7 +172,7 @@ def _runs(typ, P, prims, counts, rays, D, off, bt, btype, bid) -> None:
         p0 = int(csum[a - 1]) if a > 0 else 0
         r = rays[p0:int(csum[b - 1])]
         jj, cc = prims[a:b], counts[a:b]
-        g = [np.repeat(c[jj], cc) for c in cols]
+        g = np.repeat(cols[:, jj], cc, axis=1)  # (columns, pairs): one gather, one expansion
         o = None if off is None else (off[0][r], off[1][r], off[2][r])
         t = kernel(D[0][r], D[1][r], D[2][r], g, o)
         ok = np.flatnonzero(t < bt[r])

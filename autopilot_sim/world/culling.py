@@ -4,7 +4,8 @@ ray of the cluster can reach (plan range; elevation given the rays' slopes and t
 elevations their segments span; faces turned away from every origin; up-facing quads above every
 origin and down-facing ones below), relative to the cluster centre, sorted by plan distance, with
 the range of pseudo-angle bins that each one covers as seen from the cluster (widened by the
-cluster's parallax).
+cluster's parallax). Quads, cylinders and spheres take the interval of their bounding circle;
+the kernels' columns of a type are kept as one (columns, primitives) array.
 """
 
 from __future__ import annotations
@@ -57,28 +58,22 @@ def prepare_primitives(scene: CastScene, c, eps: float, smin: float, smax: float
     if len(scene.qz):
         z = scene.qz - ce
         dc = np.hypot(scene.qctr[:, 0] - cx, scene.qctr[:, 1] - cy)
-        k = reachable(np.maximum(dc - scene.qrad, 0.0), dc + scene.qrad, z, z)
+        dlo = np.maximum(dc - scene.qrad, 0.0)
+        k = reachable(dlo, dc + scene.qrad, z, z)
         if len(k):  # an up-facing quad above every origin (or down-facing below) is never hit
             fk, zk = scene.qf[k], z[k]
             k = k[~(((fk > 0) & (zk > eps)) | ((fk < 0) & (zk < -eps)))]
         if len(k):
-            C = scene.qc[k] - (cx, cy)
-            q = np.roll(C, -1, axis=1)
-            dedge = segment_distance_to_origin(C[..., 0], C[..., 1], q[..., 0], q[..., 1]).min(axis=1)
-            w = scene.qw[k] - np.einsum("qkd,d->qk", scene.qn[k], np.array([cx, cy]))
-            inside = np.all(w >= -1e-12, axis=1)
-            dmin = np.where(inside, 0.0, dedge)
-            ctr = C.mean(axis=1)
-            ang = np.arctan2(ctr[:, None, 0] * C[..., 1] - ctr[:, None, 1] * C[..., 0],
-                             ctr[:, None, 0] * C[..., 0] + ctr[:, None, 1] * C[..., 1])
-            kmin, kmax = ang.argmin(axis=1), ang.argmax(axis=1)
-            r = np.arange(len(C))
-            lo = pseudo_angle(C[r, kmin, 0], C[r, kmin, 1])
-            hi = pseudo_angle(C[r, kmax, 0], C[r, kmax, 1])
-            n = scene.qn[k]
-            cols = ((z[k], scene.qf[k]) + tuple(n[:, i, a] for i in range(4) for a in range(2))
-                    + tuple(w[:, i] for i in range(4)))
-            out[T_QUAD] = finish_primitives(k, cols, dmin, lo, hi, eps, n_bins, z[k], z[k], dc[k] + scene.qrad[k])
+            # the quad's bounding circle (centre, radius): a distance bound and an angular
+            # interval as for a cylinder (looser than the corners', much cheaper)
+            Cx, Cy = scene.qctr[k, 0] - cx, scene.qctr[k, 1] - cy
+            lo, hi = circle_interval(Cx, Cy, dc[k], scene.qrad[k])
+            cols = np.empty((14, len(k)))
+            cols[0], cols[1] = z[k], scene.qf[k]
+            cols[2:10] = scene.qn_cols[:, k]
+            # edge offsets relative to the centre: w_k - n_k . c
+            cols[10:14] = scene.qw_cols[:, k] - (scene.qn_cols[0::2, k] * cx + scene.qn_cols[1::2, k] * cy)
+            out[T_QUAD] = finish_primitives(k, cols, dlo[k], lo, hi, eps, n_bins, z[k], z[k], dc[k] + scene.qrad[k])
     for typ in (T_CYL, T_SPH):
         if typ == T_CYL:
             if not len(scene.cr):
@@ -95,18 +90,26 @@ def prepare_primitives(scene: CastScene, c, eps: float, smin: float, smax: float
         if not len(k):
             continue
         Cx, Cy, Dc, rad, zl, zh = Cx[k], Cy[k], Dc[k], rad[k], zl[k], zh[k]
-        alpha = np.arcsin(np.clip(rad / np.maximum(Dc, 1e-12), 0.0, 1.0))
-        ca, sa = np.cos(alpha), np.sin(alpha)
-        lo = pseudo_angle(Cx * ca + Cy * sa, -Cx * sa + Cy * ca)
-        hi = pseudo_angle(Cx * ca - Cy * sa, Cx * sa + Cy * ca)
+        lo, hi = circle_interval(Cx, Cy, Dc, rad)
         cols = (Cx, Cy, rad, zl, zh) if typ == T_CYL else (Cx, Cy, scene.sc[k, 2] - ce, rad)
         out[typ] = finish_primitives(k, cols, np.maximum(Dc - rad, 0.0), lo, hi, eps, n_bins, zl, zh, Dc + rad)
     return out
 
 
+def circle_interval(Cx, Cy, Dc, rad):
+    """Pseudo-angle interval (lo, hi) of the directions from the centre that meet a disc of
+    radius ``rad`` centred at (Cx, Cy), ``Dc`` from the centre."""
+    alpha = np.arcsin(np.clip(rad / np.maximum(Dc, 1e-12), 0.0, 1.0))
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    lo = pseudo_angle(Cx * ca + Cy * sa, -Cx * sa + Cy * ca)
+    hi = pseudo_angle(Cx * ca - Cy * sa, Cx * sa + Cy * ca)
+    return lo, hi
+
+
 def finish_primitives(index, cols, dmin, lo, hi, eps, n_bins, zlo, zhi, dmax):
     """Culling data of one primitive type for a cluster of radius ``eps``. ``index`` maps the
     reachable primitives (whose data ``cols``, ``dmin``, ``lo``, ``hi`` are given) to the type's
+    arrays (``cols``: the kernel's columns, kept as one (columns, primitives) float64 array)
     arrays. ``glob`` lists those near enough to the cluster to be tested against every ray and
     ``near`` the others, each sorted by plan distance (``*_dmin``); a ``near`` primitive's
     pseudo-angle interval (widened by the cluster's parallax) gives its bin range ``blo..bhi``
@@ -127,7 +130,7 @@ def finish_primitives(index, cols, dmin, lo, hi, eps, n_bins, zlo, zhi, dmax):
     blo, bhi = blo + shift, bhi + shift
     full = bhi - blo + 1 >= n_bins
     blo, bhi = np.where(full, 0, blo), np.where(full, n_bins - 1, bhi)
-    return {"index": index, "cols": tuple(np.ascontiguousarray(c, dtype=float) for c in cols),
+    return {"index": index, "cols": np.ascontiguousarray(np.asarray(cols, dtype=float)),
             "glob": gi.astype(np.int64), "glob_dmin": dmin[gi], "near": ni.astype(np.int64), "near_dmin": dn,
             "near_zlo": np.asarray(zlo, float)[ni], "near_zhi": np.asarray(zhi, float)[ni],
             "blo": blo, "bhi": bhi, "wraps": bool(len(bhi)) and int(bhi.max()) >= n_bins,

@@ -56,16 +56,17 @@ def hit_attributes(scene: CastScene, R: Rays, best_t, best_type, best_id) -> Ray
     rng = np.where(hit, best_t, np.inf)
     lut = scene.lut_off.take(best_type)
     lut += best_id
-    surface, texture = scene.lut_surface[lut], scene.lut_texture[lut]
+    surface, texture = scene.lut_surface.take(lut), scene.lut_texture.take(lut)
     t = np.where(hit, best_t, 0.0)
     x = R.ox + t * R.dx
     y = R.oy + t * R.dy
     u = np.where(hit, x, 0.0)  # horizontal surfaces: plan x, y
     v = np.where(hit, y, 0.0)
+    present = np.bincount(best_type, minlength=T_PIECE + 1)
     for typ in (T_PANEL, T_PIECE, T_CYL, T_SPH):
-        s = np.flatnonzero(best_type == typ)
-        if not len(s):
+        if not present[typ]:
             continue
+        s = np.flatnonzero(best_type == typ)
         j = best_id.take(s).astype(np.intp)  # (int32 fancy indices are several times slower)
         xs, ys = x[s], y[s]
         e = take(R.oe, s) + t[s] * R.de[s]

@@ -11,9 +11,12 @@ loops are over a handful of slabs, primitive types and distance rounds or candid
    plan rasters of the large horizontal surfaces).
 2. :mod:`.slab_cast`: large horizontal surfaces first, one plane intersection per ray and surface
    in elevation order, with an exact raster-accelerated point-in-region test (:mod:`.region_grid`).
-3. :mod:`.cluster_cast` (``cast``, any batch): vertical panels, small horizontal quads, cylinders
-   and spheres, culled per cluster of nearby origins (:mod:`.culling`), binned by pseudo-angle and
-   tested in rounds of increasing distance with the exact kernels of :mod:`.raycast_kernels`.
+3. :mod:`.cluster_cast` (``cast``, large batches): vertical panels, small horizontal quads,
+   cylinders and spheres, culled per cluster of nearby origins (:mod:`.culling`), binned by
+   pseudo-angle and tested in rounds of increasing distance with the exact kernels of
+   :mod:`.raycast_kernels`. Batches below ``FEW_RAYS`` (a laser scan) take :mod:`.scan_cast`
+   instead (the same primitives and kernels in one pass with few numpy calls, quads paired by
+   elevation) and ``slab_cast.cast_slabs_few`` (all ray-surface pairs at once): the same hits.
 4. :mod:`.camera_cast` (``cast_from``, rays sharing one origin, as a camera frame): per bin of
    azimuth, the candidate primitives sorted by their distance within the bin's wedge; each ray
    tests its bin's candidates in order until the next one is farther than its best hit.
@@ -38,7 +41,8 @@ from autopilot_sim.world.primitives import Building
 from autopilot_sim.world.proximity import Proximity
 from autopilot_sim.world.proximity_query import proximity
 from autopilot_sim.world.ray_hits import RayHits, Rays, hit_attributes
-from autopilot_sim.world.slab_cast import cast_slabs
+from autopilot_sim.world.scan_cast import FEW_RAYS, cast_few
+from autopilot_sim.world.slab_cast import cast_slabs, cast_slabs_few
 
 log = logging.getLogger(__name__)
 
@@ -54,9 +58,12 @@ def _directions(dirs_ned) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if d.ndim != 2 or d.shape[-1] != 3:
         raise ValueError(f"cast: dirs {d.shape} must be (N, 3) (or one direction (3,))")
     dx, dy, dz = (np.ascontiguousarray(d[:, k]) for k in range(3))
-    n2 = dx * dx + dy * dy + dz * dz
-    if len(n2) and float(np.abs(n2 - 1.0).max()) <= 1e-12:  # unit already, hence finite
-        return dx, dy, -dz  # elevation up
+    n2 = dx * dx
+    n2 += dy * dy
+    n2 += dz * dz
+    # |n2 - 1| <= 1e-12 (n2 - 1 is exact near 1); NaN fails both tests
+    if len(n2) and 1.0 - 1e-12 <= float(n2.min()) and float(n2.max()) <= 1.0 + 1e-12:  # unit, hence finite
+        return dx, dy, np.negative(dz)  # elevation up
     if not np.all(np.isfinite(d)):
         raise ValueError("cast: origins and directions must be finite")
     if np.any(~(n2 > 0)):
@@ -99,9 +106,12 @@ class Raycaster:
         best_type = np.zeros(n, dtype=np.int8)
         best_id = np.zeros(n, dtype=np.int32)
         if n:
-            cast_slabs(self.scene, rays, best_t, best_type, best_id)
+            # small batches (a laser scan): few numpy calls, one pass; large ones in rounds
+            few = n < FEW_RAYS
+            (cast_slabs_few if few else cast_slabs)(self.scene, rays, best_t, best_type, best_id)
+            cast = cast_few if few else cast_cluster
             for idx, centre, eps in clusters(self.scene, o, n, self.cluster_radius_m):
-                cast_cluster(self.scene, rays, idx, centre, eps, best_t, best_type, best_id)
+                cast(self.scene, rays, idx, centre, eps, best_t, best_type, best_id)
         return hit_attributes(self.scene, rays, best_t, best_type, best_id)
 
     def cast_from(self, origin_ned, dirs_ned, max_range_m: float = 30.0) -> RayHits:

@@ -114,3 +114,43 @@ class RegionGrid:
             q = np.roll(poly, -1, axis=0)
             d = min(d, float(segment_distance_to_origin(poly[:, 0] - x, poly[:, 1] - y, q[:, 0] - x, q[:, 1] - y).min()))
         return d
+
+
+class RegionGridSet:
+    """The rasters of several regions in one table, for point-in-region tests of (region, point)
+    pairs in a few numpy calls (the same cells and answers as each :class:`RegionGrid`)."""
+
+    def __init__(self, grids: list[RegionGrid]):
+        self.grids = list(grids)
+        self.flat = np.concatenate([g.flat for g in grids]) if grids else np.zeros(0, np.int8)
+        sizes = [len(g.flat) for g in grids]
+        self.base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if grids else np.zeros(0, np.int64)
+        self.x0 = np.array([g._x0 for g in grids], float)
+        self.y0 = np.array([g._y0 for g in grids], float)
+        self.inv = np.array([g.inv_cell for g in grids], float)
+        self.i_max = np.array([g._i_max for g in grids], float)
+        self.j_max = np.array([g._j_max for g in grids], float)
+        self.ny = np.array([g._ny for g in grids], np.int64)
+
+    def contains(self, k: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Whether point (x[i], y[i]) lies in region k[i] (exact)."""
+        fx = x - self.x0.take(k)
+        fx *= self.inv.take(k)
+        np.clip(fx, 0.0, self.i_max.take(k), out=fx)
+        fy = y - self.y0.take(k)
+        fy *= self.inv.take(k)
+        np.clip(fy, 0.0, self.j_max.take(k), out=fy)
+        cell = fx.astype(np.int64)
+        cell *= self.ny.take(k)
+        cell += fy.astype(np.int64)
+        cell += self.base.take(k)
+        st = self.flat.take(cell)
+        out = st == INSIDE
+        b = np.flatnonzero(st == BOUNDARY)
+        if len(b):
+            kb = k.take(b)
+            for g in np.unique(kb):
+                s = b[kb == g]
+                grid = self.grids[int(g)]
+                out[s] = points_in_region(x.take(s), y.take(s), grid.outline, grid.holes)
+        return out

@@ -37,3 +37,35 @@ def cast_slabs(scene: CastScene, R: Rays, best_t, best_type, best_id) -> None:
             keep = ~ahead
             keep[np.compress(~hit, np.flatnonzero(cand))] = True
             active = np.compress(keep, active)
+
+
+def cast_slabs_few(scene: CastScene, R: Rays, best_t, best_type, best_id) -> None:
+    """``cast_slabs`` for a small batch (a laser scan): every (non-level ray, surface) pair at
+    once, with the surfaces' rasters in one table; the same ray parameters (of coincident
+    surfaces, either may be reported)."""
+    nz = np.flatnonzero(R.de != 0.0)  # level rays meet no horizontal surface
+    if not len(nz) or not len(scene.slab_z):
+        return
+    de = R.de.take(nz)
+    oe = take(R.oe, nz)
+    T = (scene.slab_z[None, :] - (oe if isinstance(oe, float) else oe[:, None])) / de[:, None]
+    # facing the ray (up-facing surfaces for rays going down), ahead of it and nearer than its best
+    ok = scene.slab_up[None, :] == (de < 0.0)[:, None]
+    ok &= T > T_MIN
+    ok &= T < best_t.take(nz)[:, None]
+    r, k = np.nonzero(ok)
+    if not len(r):
+        return
+    t = T[r, k]
+    ri = nz.take(r)
+    hit = scene.grid_set.contains(k, take(R.ox, ri) + t * R.dx.take(ri), take(R.oy, ri) + t * R.dy.take(ri))
+    h = np.flatnonzero(hit)
+    if not len(h):
+        return
+    M = np.full(T.shape, np.inf)
+    M[r.take(h), k.take(h)] = t.take(h)
+    j = M.argmin(axis=1)
+    tb = M[np.arange(len(nz)), j]
+    g = np.flatnonzero(tb < np.inf)
+    rr = nz.take(g)
+    best_t[rr], best_type[rr], best_id[rr] = tb.take(g), T_SLAB, j.take(g)

@@ -97,8 +97,17 @@ class TextureTiles:
         if int(slot.min()) < 0:
             miss = np.flatnonzero(slot < 0)
             pm = page.take(miss).astype(np.intp)
-            np.add.at(pages.count, pm, 1)
-            hot = np.unique(pm[pages.count.take(pm) >= MIN_SAMPLES])
+            # count the samples per page (np.add.at is ten times slower than either way here);
+            # hot: the pages sampled often enough, sorted
+            size = len(pages.count)
+            if size <= 4 * len(pm) + 4096:
+                seen = np.bincount(pm, minlength=size)
+                pages.count += seen.astype(np.int32)
+                hot = np.flatnonzero((seen > 0) & (pages.count >= MIN_SAMPLES))
+            else:
+                u, c = np.unique(pm, return_counts=True)
+                pages.count[u] += c.astype(np.int32)
+                hot = u[pages.count.take(u) >= MIN_SAMPLES]
             if len(hot):
                 if self._used + len(hot) > self.max_tiles:
                     if self._used:

@@ -132,17 +132,35 @@ def texture_intensity(texture_index, u_m, v_m, seed: int) -> np.ndarray:
     (N,) texture coordinates in metres, ``seed`` the building's seed. Same index, coordinates and
     seed always give the same value.
     """
-    idx, u, v = _check("texture_intensity", texture_index, u_m, v_m)
-    out = np.zeros(idx.shape, dtype=np.uint8)
-    if not len(idx) or int(idx.max()) < 0:
-        return out
+    ti = np.asarray(texture_index)
+    if ti.dtype == np.int16 and ti.ndim == 1:  # as ray hits give them: no int64 copy
+        u = np.asarray(u_m, dtype=np.float64).ravel()
+        v = np.asarray(v_m, dtype=np.float64).ravel()
+        if not (ti.shape == u.shape == v.shape):
+            raise ValueError(f"texture_intensity: shapes differ: {ti.shape}, {u.shape}, {v.shape}")
+        out = np.zeros(ti.shape, dtype=np.uint8)
+        if not len(ti):
+            return out
+        hi = int(ti.max())
+        if hi >= len(TEXTURE_NAMES):
+            raise ValueError(f"texture_intensity: index beyond the catalogue ({len(TEXTURE_NAMES)} textures)")
+        if hi < 0:
+            return out
+        code = ti
+        if int(ti.min()) < -1:
+            code = np.maximum(ti, -1)  # every "no surface" value as -1
+    else:
+        idx, u, v = _check("texture_intensity", texture_index, u_m, v_m)
+        out = np.zeros(idx.shape, dtype=np.uint8)
+        if not len(idx) or int(idx.max()) < 0:
+            return out
+        code = idx.astype(np.int16)
+        code[idx < 0] = -1
     # the points grouped by texture: one radix sort (int16), then contiguous slices
-    code = idx.astype(np.int16)
-    code[idx < 0] = -1
     order = np.argsort(code, kind="stable")
     bounds = np.searchsorted(code.take(order), np.arange(len(TEXTURE_NAMES) + 1) - 0.5)
     us, vs = u.take(order), v.take(order)
-    grey = np.zeros(len(idx), dtype=np.uint8)
+    grey = np.zeros(len(code), dtype=np.uint8)
     for t in np.flatnonzero(bounds[1:] > bounds[:-1]):
         a, b = bounds[t], bounds[t + 1]
         grey[a:b] = _TILES.sample(int(t), seed, us[a:b], vs[a:b])

@@ -16,8 +16,10 @@ Measurements, per laser scan:
   coasts on the IMU;
 - the up-mirror beams to the ceiling, ``z = e_c - u_i``, as a backup when the floor is not seen;
 - the barometer for short gaps: ``z = baro - offset``, the offset learnt while the laser is
-  fused. After ``max_baro_gap_s`` on the barometer alone :attr:`AltitudeKF.lower_setpoint`
-  turns on, telling the caller to lower the altitude setpoint (the paper's safe behaviour).
+  fused (from the first fan on: before it the height is unknown). After ``max_baro_gap_s`` on the
+  barometer alone :attr:`AltitudeKF.lower_setpoint` turns on, telling the caller to lower the
+  altitude setpoint (the paper's safe behaviour; the companion does it with DO_REPOSITION,
+  ``companion/altitude_guard.py``); it turns off with the next laser altitude.
 
 Surface tracking: an innovation that is large but *consistent* over ``surface_confirm_scans``
 scans, with a tight fan, while the IMU says the height is continuous, is the surface changing
@@ -234,8 +236,8 @@ class AltitudeKF:
     def update_baro(self, t_s: float, baro_height_m: float) -> None:
         """Barometric height (m up, any datum). Learns its offset while the laser is fused; fuses it
         only when the laser has been silent for longer than a scan or two."""
-        if not np.isfinite(baro_height_m):
-            return
+        if not np.isfinite(baro_height_m) or not self._initialised:
+            return  # before the first fan the height is unknown: an offset learnt now would be off by it
         gap = t_s - self._last_laser_s
         off = baro_height_m - self.x[0]
         if self._baro_offset is None:
@@ -280,6 +282,11 @@ class AltitudeKF:
         self.events.append(FloorEvent(t_s, k, self.floors[k], new))
 
     # --- output -----------------------------------------------------------------------------
+    @property
+    def initialised(self) -> bool:
+        """A down fan has set the height on the take-off floor (before that nothing is known)."""
+        return self._initialised
+
     @property
     def lower_setpoint(self) -> bool:
         """True after ``max_baro_gap_s`` without a laser altitude (the caller lowers its setpoint)."""

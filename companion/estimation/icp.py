@@ -22,7 +22,7 @@ the prior's and the covariance reports the prior's uncertainty, not a falsely sm
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,6 +59,10 @@ class IcpResult:
     ok: bool
     degenerate: bool
     degenerate_dir: np.ndarray
+    information: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    """the scans' own information on (x, y, psi) (3x3, 1/m^2, 1/rad^2), without the prior: zero
+    along a degenerate direction (projected out), so a filter fusing the match can tell what the
+    scans observed from what it told them"""
 
 
 def scan_normals(points: np.ndarray, k: int, max_gap_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -88,12 +92,26 @@ def scan_normals(points: np.ndarray, k: int, max_gap_m: float) -> tuple[np.ndarr
     return normals, valid
 
 
-def downsample_by_arc(points: np.ndarray, spacing_m: float) -> np.ndarray:
+def downsample_by_arc(points: np.ndarray, spacing_m: float, smooth: int = 7) -> np.ndarray:
     """Ordered scan points thinned to about one per ``spacing_m`` of path along the scan (adaptive:
-    dense near the sensor, where beams crowd, untouched far away where they are sparse)."""
+    dense near the sensor, where beams crowd, untouched far away where they are sparse).
+
+    The path is measured on the points smoothed by a moving average of ``smooth`` points: near a
+    wall the beams are millimetres apart and the range noise is centimetres, so the raw polyline
+    zig-zags and is several times longer than the wall. Thinned by it, the kept points were a
+    centimetre or two apart, and normals from a few of them were tens of degrees off: along a
+    featureless corridor that was false information along the corridor (a wrong minimum with a
+    tiny covariance)."""
     if len(points) < 3 or spacing_m <= 0:
         return points
-    step = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    q = points
+    if smooth > 1 and len(points) > smooth:
+        c = np.cumsum(np.vstack([np.zeros((1, 2)), points]), axis=0)
+        h = smooth // 2
+        lo = np.clip(np.arange(len(points)) - h, 0, len(points) - 1)
+        hi = np.clip(np.arange(len(points)) + h, 0, len(points) - 1)
+        q = (c[hi + 1] - c[lo]) / (hi - lo + 1)[:, None]
+    step = np.linalg.norm(np.diff(q, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(step)])
     bins = np.floor(cum / spacing_m).astype(np.int64)
     keep = np.ones(len(points), bool)
@@ -226,24 +244,42 @@ class Icp:
         if degenerate and prior_cov is None:
             # no prior to fall back on: report a large variance along the unobservable direction
             cov[:2, :2] += 1e2 * np.outer(v, v)
-        return IcpResult(x, cov, pairs, it, rms, True, degenerate, v if degenerate else np.zeros(2))
+        return IcpResult(x, cov, pairs, it, rms, True, degenerate, v if degenerate else np.zeros(2), H / sigma2)
 
     def _degeneracy(self, H: np.ndarray) -> tuple[bool, np.ndarray]:
-        """Is the translation information ill-conditioned (a corridor)? and its weakest direction
-        (closed-form eigen-decomposition of the 2x2 translation block)."""
-        a, b, d = H[0, 0], H[0, 1], H[1, 1]
-        m, r = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
-        lo, hi = m - r, m + r
-        if abs(b) > 1e-12 * max(abs(a), abs(d), 1e-300):
-            vec = np.array([b, lo - a])
-        else:
-            vec = np.array([1.0, 0.0]) if a <= d else np.array([0.0, 1.0])
-        vec = vec / np.hypot(vec[0], vec[1])
-        return bool(lo < self.cfg.degeneracy_ratio * max(hi, 1e-12)), vec
+        return translation_degeneracy(H, self.cfg.degeneracy_ratio)
 
     def _fail(self, x, it, pairs, prior_cov) -> IcpResult:
         cov = prior_cov.copy() if prior_cov is not None else np.diag([1e2, 1e2, 1e1])
         return IcpResult(x, cov, pairs, it, float("inf"), False, False, np.zeros(2))
+
+
+def translation_degeneracy(H: np.ndarray, ratio: float) -> tuple[bool, np.ndarray]:
+    """Is the translation information of ``H`` (3x3, x, y, psi) ill-conditioned (a corridor:
+    smallest/largest eigenvalue of the 2x2 translation block below ``ratio``)? and its weakest
+    direction (unit 2-vector; closed-form eigen-decomposition)."""
+    a, b, d = H[0, 0], H[0, 1], H[1, 1]
+    m, r = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
+    lo, hi = m - r, m + r
+    if abs(b) > 1e-12 * max(abs(a), abs(d), 1e-300):
+        vec = np.array([b, lo - a])
+    else:
+        vec = np.array([1.0, 0.0]) if a <= d else np.array([0.0, 1.0])
+    vec = vec / np.hypot(vec[0], vec[1])
+    return bool(lo < ratio * max(hi, 1e-12)), vec
+
+
+def project_degenerate(H: np.ndarray, ratio: float) -> tuple[np.ndarray, bool, np.ndarray]:
+    """``H`` (3x3 information, x, y, psi) with its weakest translation direction projected out
+    when the geometry is degenerate (see :func:`translation_degeneracy`): what little information
+    a featureless corridor shows along itself comes from noisy normals, and would make a
+    covariance falsely small there. Returns (H', degenerate, direction)."""
+    degenerate, v = translation_degeneracy(H, ratio)
+    if not degenerate:
+        return H, False, v
+    Pv = np.eye(3)
+    Pv[:2, :2] -= np.outer(v, v)
+    return Pv @ H @ Pv, True, v
 
 
 def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:

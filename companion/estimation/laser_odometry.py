@@ -63,6 +63,20 @@ class LaserOdometryConfig(Section):
     max_gyro_bias_rad_s: float = param(0.05, "bound of the estimated gyro yaw-rate bias", "rad/s", ge=0.0)
     gyro_noise_density: float = param(4e-4, "gyro white noise density (angle random walk)", "rad/s/sqrt(Hz)", ge=0.0)
     gyro_bias_window_s: float = param(1.0, "length of the windows over which the gyro bias is measured", "s", ge=0.05)
+    inertial_velocity: bool = param(True, "with the accelerometer given, predict the motion with the inertial velocity filter (IMU + observed ICP directions) instead of the caller's velocity")
+    accel_noise_m_s2: float = param(0.05, "inertial velocity filter: white acceleration noise (vibration, attitude error)", "m/s^2/sqrt(Hz)", ge=1e-4)
+    accel_bias_walk_m_s3: float = param(0.002, "inertial velocity filter: random walk of the horizontal accelerometer bias (attitude bias)", "m/s^2/sqrt(s)", ge=0.0)
+    accel_bias_sigma_m_s2: float = param(0.1, "inertial velocity filter: initial std of that bias", "m/s^2", ge=0.0)
+    match_position_sigma_m: float = param(0.005, "inertial velocity filter: std added to a match's position along each observed direction (correlated errors)", "m", ge=1e-5)
+    match_information_floor: float = param(1e3, "inertial velocity filter: directions with less match information than this (1/m^2) are unobserved", "1/m^2", ge=0.0)
+    drag_aiding: bool = param(True, "inertial velocity filter: fuse the body x/y accelerometer as drag (a velocity measurement independent of the attitude)")
+    drag_c0_1_s: float = param(0.0, "inertial velocity filter: initial drag over mass (learnt in flight; the sim airframe has about 0.25)", "1/s", ge=0.0)
+    drag_c_sigma_1_s: float = param(0.3, "inertial velocity filter: initial std of the drag over mass", "1/s", ge=0.0)
+    drag_c_walk: float = param(0.002, "inertial velocity filter: random walk of the drag over mass", "1/s/sqrt(s)", ge=0.0)
+    drag_sigma_m_s2: float = param(0.05, "inertial velocity filter: std of the drag model per scan interval (noise, vibration, rotor-speed changes)", "m/s^2", ge=1e-4)
+    drag_bias_walk_m_s3: float = param(0.01, "inertial velocity filter: random walk of the drag measurement's bias (accelerometer bias, wind)", "m/s^2/sqrt(s)", ge=0.0)
+    inertial_prior_floor_m: float = param(0.005, "translation std added to every motion prior when the inertial velocity filter predicts it (a weak prior lets the match slide along a corridor by millimetres a scan)", "m", ge=1e-4)
+    match_gate_sigma: float = param(5.0, "inertial velocity filter: a match this many std off the prediction is a slip (position follows, velocity kept)", "", ge=1.0)
 
 
 @dataclass
@@ -87,6 +101,8 @@ class OdometryStep:
     projected: ProjectedScan
     icp: IcpResult | None
     gyro_bias_rad_s: float
+    velocity_m_s: np.ndarray | None = None  # the inertial velocity filter's (odometry frame), None without IMU
+    velocity_cov: np.ndarray | None = None  # its 2x2 covariance
 
 
 def compose_jacobians(a, b) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +111,123 @@ def compose_jacobians(a, b) -> tuple[np.ndarray, np.ndarray]:
     Ja = np.array([[1.0, 0.0, -s * b[0] - c * b[1]], [0.0, 1.0, c * b[0] - s * b[1]], [0.0, 0.0, 1.0]])
     Jb = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return Ja, Jb
+
+
+def _rot2(psi: float) -> np.ndarray:
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s], [s, c]])
+
+
+class InertialVelocityKF:
+    """Horizontal position, velocity (odometry frame) and accelerometer bias (level body frame: an
+    attitude bias tilts gravity into the horizontal) from the accelerometer and the directions a
+    scan match observed. State ``[p (2), v (2), b (2)]``.
+
+    Predict: ``a = R(psi) (f - b)`` with ``f`` the mean level-frame horizontal specific force over
+    the step (x fwd, y right; gravity has no horizontal component), ``p += v dt + a dt^2 / 2``,
+    ``v += a dt``. Update: the matched position ``z`` with the match's own information ``I``
+    (2x2, odometry frame, without the motion prior), one scalar update per eigen-direction of
+    ``I`` with more than ``info_floor`` (an along-corridor direction has none: there the filter
+    keeps its inertial prediction instead of its own prediction fed back by the match). A
+    direction more than ``gate`` std off is a slip: the position follows, the velocity is kept.
+
+    Rotor drag (:meth:`update_drag`): a multirotor's accelerometer does not see gravity in its
+    body x/y, only the drag, ``f_body_xy = -c v_body + d`` (Leishman et al., "Quadrotors and
+    accelerometers", IEEE CSM 2014), ``d`` a bias and ``c`` the drag over mass, both estimated
+    (state ``[p, v, b, d (2), c]``; ``c`` is learnt while the matches observe the velocity, so a
+    vehicle, or a simulation, without drag ends with ``c`` near zero and no information).
+    That is a velocity measurement independent of any attitude estimate: without it the filter
+    levels the accelerometer with the autopilot's attitude, which itself fuses the velocity sent
+    to it, so along a long featureless corridor the two filters could agree on a wrong velocity.
+    """
+
+    def __init__(self, accel_noise: float, bias_walk: float, bias_sigma: float, pos_sigma: float,
+                 info_floor: float, gate: float, drag_bias_walk: float = 0.0, drag_bias_sigma: float = 0.1,
+                 drag_c0: float = 0.0, drag_c_sigma: float = 0.0, drag_c_walk: float = 0.0):
+        self.qa, self.qb, self.qd, self.qc = accel_noise ** 2, bias_walk ** 2, drag_bias_walk ** 2, drag_c_walk ** 2
+        self.pos_var, self.info_floor, self.gate2 = pos_sigma ** 2, info_floor, gate ** 2
+        self.x = np.zeros(9)
+        self.x[8] = drag_c0
+        self.P = np.diag([0.0, 0.0, 0.5 ** 2, 0.5 ** 2, bias_sigma ** 2, bias_sigma ** 2,
+                          drag_bias_sigma ** 2, drag_bias_sigma ** 2, drag_c_sigma ** 2])
+        self.started = False
+        self.slips = 0
+        self.drag_rejected = 0
+
+    def start(self, p_xy, v_xy, v_sigma: float = 0.5) -> None:
+        self.x[:2], self.x[2:4] = p_xy, v_xy
+        self.P[:4, :] = self.P[:, :4] = 0.0
+        self.P[2, 2] = self.P[3, 3] = v_sigma ** 2
+        self.started = True
+
+    def predict(self, dt: float, f_level_xy, psi: float) -> None:
+        if dt <= 0:
+            return
+        R = _rot2(psi)
+        a = R @ (np.asarray(f_level_xy, float) - self.x[4:6])
+        self.x[:2] += self.x[2:4] * dt + 0.5 * a * dt * dt
+        self.x[2:4] += a * dt
+        F = np.eye(9)
+        F[0:2, 2:4] = np.eye(2) * dt
+        F[0:2, 4:6] = -0.5 * R * dt * dt
+        F[2:4, 4:6] = -R * dt
+        Q = np.zeros((9, 9))
+        Q[0:2, 0:2] = np.eye(2) * self.qa * dt ** 3 / 3
+        Q[0:2, 2:4] = Q[2:4, 0:2] = np.eye(2) * self.qa * dt ** 2 / 2
+        Q[2:4, 2:4] = np.eye(2) * self.qa * dt
+        Q[4:6, 4:6] = np.eye(2) * self.qb * dt
+        Q[6:8, 6:8] = np.eye(2) * self.qd * dt
+        Q[8, 8] = self.qc * dt
+        self.P = F @ self.P @ F.T + Q
+
+    def update_drag(self, f_body_xy, psi: float, sigma: float) -> bool:
+        """Fuse the mean body-frame horizontal specific force ``f_body_xy`` (m/s^2, x fwd, y right)
+        as the drag of the current velocity (heading ``psi``); gated at ``gate``."""
+        Rt = _rot2(psi).T
+        vb = Rt @ self.x[2:4]
+        c = self.x[8]
+        pred = -c * vb + self.x[6:8]
+        H = np.zeros((2, 9))
+        H[:, 2:4] = -c * Rt
+        H[:, 6:8] = np.eye(2)
+        H[:, 8] = -vb
+        nu = np.asarray(f_body_xy, float) - pred
+        S = H @ self.P @ H.T + np.eye(2) * sigma ** 2
+        if float(nu @ np.linalg.solve(S, nu)) > 2.0 * self.gate2:
+            self.drag_rejected += 1
+            return False
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x += K @ nu
+        self.P = (np.eye(9) - K @ H) @ self.P
+        self.P = 0.5 * (self.P + self.P.T)
+        return True
+
+    def update(self, z_xy, info_xy: np.ndarray) -> int:
+        """Fuse a matched position; returns how many directions were observed."""
+        lam, U = np.linalg.eigh(0.5 * (info_xy + info_xy.T))
+        n = 0
+        for k in range(2):
+            if not lam[k] > self.info_floor:
+                continue
+            h = np.zeros(9)
+            h[:2] = U[:, k]
+            nu = float(U[:, k] @ (np.asarray(z_xy, float) - self.x[:2]))
+            Ph = self.P @ h
+            S = float(h @ Ph) + 1.0 / lam[k] + self.pos_var
+            n += 1
+            if nu * nu > self.gate2 * S:  # a slip: follow it with the position only
+                self.slips += 1
+                self.x[:2] += nu * h[:2]
+                continue
+            K = Ph / S
+            self.x += K * nu
+            self.P -= np.outer(K, Ph)
+        self.P = 0.5 * (self.P + self.P.T)
+        return n
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.x[2:4].copy()
 
 
 class LaserOdometry:
@@ -122,6 +255,11 @@ class LaserOdometry:
         self._t_prev: float | None = None
         self._yaw_prev = 0.0
         self._bias_anchor: tuple[float, float, float] | None = None
+        c = self.cfg
+        self.inertial = InertialVelocityKF(c.accel_noise_m_s2, c.accel_bias_walk_m_s3, c.accel_bias_sigma_m_s2,
+                                           c.match_position_sigma_m, c.match_information_floor, c.match_gate_sigma,
+                                           c.drag_bias_walk_m_s3, c.accel_bias_sigma_m_s2, c.drag_c0_1_s,
+                                           c.drag_c_sigma_1_s, c.drag_c_walk)
 
     def reset(self, pose=(0.0, 0.0, 0.0)) -> None:
         """Start over at ``pose`` (odometry frame); the next scan becomes the keyframe."""
@@ -131,6 +269,7 @@ class LaserOdometry:
         self.T_kf, self.C_kf = np.zeros(3), np.zeros((3, 3))
         self._t_prev = None
         self._bias_anchor = None
+        self.inertial.started = False
 
     def pose_time(self, t0_s: float, time_increment_s: float) -> float:
         """The pose time of a scan starting at ``t0_s``: the middle of its horizontal sweep."""
@@ -142,14 +281,22 @@ class LaserOdometry:
         return self.projector.project(self.pose_time(t0_s, time_increment_s), ranges_m, roll_rad, pitch_rad)
 
     def process(self, t0_s: float, ranges_m: np.ndarray, time_increment_s: float, roll_rad, pitch_rad,
-                gyro_yaw_rad, velocity_odom_m_s=(0.0, 0.0), projected: ProjectedScan | None = None) -> OdometryStep:
+                gyro_yaw_rad, velocity_odom_m_s=(0.0, 0.0), projected: ProjectedScan | None = None,
+                accel_level_m_s2=None, accel_body_m_s2=None) -> OdometryStep:
         """One scan.
 
         ``ranges_m`` (N,) as published; ``roll_rad``/``pitch_rad`` per beam (N,) or scalars;
         ``gyro_yaw_rad`` (N,) the integrated gyro yaw rate at each beam's time (any constant
         offset, bias not removed) or a scalar (no rotation during the sweep);
         ``velocity_odom_m_s`` the current horizontal velocity estimate in the odometry frame;
-        ``projected``: the result of :meth:`project` if the caller already has it.
+        ``projected``: the result of :meth:`project` if the caller already has it;
+        ``accel_level_m_s2``: the mean horizontal specific force (x fwd, y right, level frame, m/s^2)
+        since the previous scan, or None. With it the motion is predicted by the inertial velocity
+        filter (:class:`InertialVelocityKF`, started from ``velocity_odom_m_s``), not by the
+        caller's velocity: along a degenerate direction (a featureless corridor) the match returns
+        its prediction, so a velocity made from the odometry's own poses would feed itself.
+        ``accel_body_m_s2``: the mean body-frame x/y specific force over the same interval (not
+        levelled), fused as drag (:meth:`InertialVelocityKF.update_drag`) with ``drag_aiding``.
         """
         cfg = self.cfg
         n = self.head.beams
@@ -163,13 +310,30 @@ class LaserOdometry:
         yaw_p = float(yaw_g[self.mid_beam])
         dpsi = (yaw_p - self._yaw_prev) - self.gyro_bias * dt if self._t_prev is not None else 0.0
         c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
-        v_prev = np.array([c * v_odom[0] + s * v_odom[1], -s * v_odom[0] + c * v_odom[1]])
-        delta = np.array([v_prev[0] * dt, v_prev[1] * dt, dpsi])
+        kf = self.inertial
+        inertial = (cfg.inertial_velocity and accel_level_m_s2 is not None
+                    and bool(np.all(np.isfinite(np.asarray(accel_level_m_s2, dtype=float)))))
+        if inertial:
+            if not kf.started or self._t_prev is None:
+                kf.start(self.pose[:2], v_odom)
+            p_before = kf.x[:2].copy()
+            kf.predict(dt, np.asarray(accel_level_m_s2, dtype=float)[:2], float(self.pose[2] + 0.5 * dpsi))
+            d_odom = kf.x[:2] - p_before
+            if cfg.drag_aiding and accel_body_m_s2 is not None and dt > 0:
+                fb = np.asarray(accel_body_m_s2, dtype=float)[:2]
+                if np.all(np.isfinite(fb)):
+                    kf.update_drag(fb, float(self.pose[2] + dpsi), cfg.drag_sigma_m_s2)
+            v_odom = kf.velocity
+            delta = np.array([c * d_odom[0] + s * d_odom[1], -s * d_odom[0] + c * d_odom[1], dpsi])
+        else:
+            v_prev = np.array([c * v_odom[0] + s * v_odom[1], -s * v_odom[0] + c * v_odom[1]])
+            delta = np.array([v_prev[0] * dt, v_prev[1] * dt, dpsi])
         Q = np.diag([(cfg.velocity_sigma_m_s * dt) ** 2] * 2 + [(cfg.gyro_sigma_rad_s * dt) ** 2])
         Ja, Jb = compose_jacobians(self.T_kf, delta)
         guess = se2_compose(self.T_kf, delta)
         prior = Ja @ self.C_kf @ Ja.T + Jb @ Q @ Jb.T
-        prior += np.diag([cfg.prior_floor_m ** 2] * 2 + [math.radians(cfg.prior_floor_deg) ** 2])
+        floor_m = cfg.inertial_prior_floor_m if inertial else cfg.prior_floor_m
+        prior += np.diag([floor_m ** 2] * 2 + [math.radians(cfg.prior_floor_deg) ** 2])
 
         pts = proj.points_xy_m
         if cfg.deskew and len(pts):
@@ -207,6 +371,8 @@ class LaserOdometry:
             cov = Ja @ self.kf_cov @ Ja.T + match_cov
             self.failures = 0 if ok else self.failures + 1
             self.pose, self.covariance, self.T_kf, self.C_kf = pose, cov, T, C
+            if inertial and ok and result is not None:
+                kf.update(pose[:2], self._observed_information(result.information, float(self.kf_pose[2])))
             if self._wants_new_keyframe(ok, T, overlap, len(pts)):
                 drift = match_cov
                 self._set_keyframe(pts, pose, cov)
@@ -216,7 +382,17 @@ class LaserOdometry:
         self._update_gyro_bias(t_p, yaw_p, ok)
         self._t_prev, self._yaw_prev = t_p, yaw_p
         return OdometryStep(t_p, self.pose.copy(), self.covariance.copy(), match_cov, drift, ok, overlap, switched,
-                            self.keyframes, pts, proj, result, self.gyro_bias)
+                            self.keyframes, pts, proj, result, self.gyro_bias, kf.velocity if inertial else None,
+                            kf.P[2:4, 2:4].copy() if inertial else None)
+
+    @staticmethod
+    def _observed_information(info: np.ndarray, psi_kf: float) -> np.ndarray:
+        """The match's translation information (yaw marginalised: Schur complement), rotated from
+        the keyframe's frame into the odometry frame (2x2, 1/m^2)."""
+        I = np.asarray(info, dtype=float)
+        It = I[:2, :2] - (np.outer(I[:2, 2], I[2, :2]) / I[2, 2] if I[2, 2] > 1e-12 else 0.0)
+        R = _rot2(psi_kf)
+        return R @ It @ R.T
 
     # ------------------------------------------------------------------------------------
     def _deskew(self, pts, beam_index, yaw_g, yaw_p, dt_beam, guess, v_odom) -> np.ndarray:

@@ -19,7 +19,10 @@ than ``reset_jump_m`` / ``reset_jump_deg`` is a discontinuity: ``reset_counter``
 autopilot's EKF2 re-anchors instead of fighting the jump.
 
 Velocity: a constant-velocity Kalman filter per axis on the odometry positions (continuous, no
-correction jumps), rotated into the map frame by ``F``'s yaw. Height: the altitude filter's
+correction jumps), rotated into the map frame by ``F``'s yaw. An odometry step far off the
+filter's prediction (``velocity_jump_m``) is a slip of the odometry, not motion: the filter's
+position follows it and its velocity is kept (:class:`VelocityKF`), so a slip cannot become
+metres per second in the odometry's own motion prior and in ODOMETRY. Height: the altitude filter's
 (Sect. III-B). Roll and pitch: the autopilot's ATTITUDE (the laser cannot see them).
 
 Output frames: position NED (m), Euler ZYX and quaternion [w, x, y, z] body FRD -> NED, velocity
@@ -53,6 +56,8 @@ class PoseEkfConfig(Section):
     coast_growth_m_s: float = param(0.2, "position std growth per second while the odometry coasts (failed matches)", "m/s", ge=0.0)
     lost_after_s: float = param(0.5, "no good match for this long: quality -1 (odometry failed)", "s", ge=0.0)
     max_correction_mahalanobis: float = param(0.0, "reject SLAM corrections beyond this Mahalanobis distance (0: accept all)", "", ge=0.0)
+    velocity_jump_m: float = param(0.03, "an odometry step this far (plus 4 sigma) off the velocity filter's prediction is a slip, not motion: the filter's position is moved, its velocity kept (0: off)", "m", ge=0.0)
+    velocity_max_jumps: int = param(8, "after this many slips in a row the filter restarts from the odometry (its velocity re-learnt)", "", ge=1)
 
 
 @dataclass
@@ -84,13 +89,25 @@ class _Entry:
 
 
 class VelocityKF:
-    """Constant-velocity KF on 2-D positions (both axes share the noise model): state [p, v] per axis."""
+    """Constant-velocity KF on 2-D positions (both axes share the noise model): state [p, v] per axis.
 
-    def __init__(self, accel_sigma_m_s2: float):
+    Jump gate (``jump_m`` > 0): the laser odometry can slip (a keyframe switch or a match sliding
+    along a corridor moves its pose by centimetres to decimetres within one scan). Such a step is
+    not motion: taken as a measurement it turns into metres per second of velocity, and the
+    velocity is the odometry's own motion prior (de-skew, prediction), so a slip could feed
+    itself. A step farther than ``jump_m`` + 4 sigma from the prediction on either axis moves the
+    filter's position onto the odometry and keeps its velocity; after ``max_jumps`` such steps in
+    a row the odometry is believed (the filter restarts with zero velocity)."""
+
+    def __init__(self, accel_sigma_m_s2: float, jump_m: float = 0.0, max_jumps: int = 8):
         self.q = accel_sigma_m_s2 ** 2
+        self.jump_m = float(jump_m)
+        self.max_jumps = int(max_jumps)
         self.x = np.zeros((2, 2))  # rows: axes; cols: p, v
         self.P = np.array([np.diag([1.0, 1.0])] * 2)
         self.t_s: float | None = None
+        self.jumps = 0  # slips gated so far
+        self._in_row = 0
 
     def update(self, t_s: float, p_xy: np.ndarray, var_xy: np.ndarray) -> None:
         if self.t_s is None:
@@ -105,9 +122,28 @@ class VelocityKF:
         self.t_s = t_s
         F = np.array([[1.0, dt], [0.0, 1.0]])
         Q = self.q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+        xs = [F @ self.x[i] for i in range(2)]
+        Ps = [F @ self.P[i] @ F.T + Q for i in range(2)]
+        if self.jump_m > 0:
+            nu = [abs(float(p_xy[i]) - xs[i][0]) for i in range(2)]
+            if any(nu[i] > self.jump_m + 4.0 * math.sqrt(Ps[i][0, 0] + var_xy[i]) for i in range(2)):
+                self._in_row += 1
+                self.jumps += 1
+                if self._in_row >= self.max_jumps:
+                    log.warning("odometry: %d slips in a row, velocity filter restarted", self._in_row)
+                    self._in_row = 0
+                    self.x[:, 0], self.x[:, 1] = p_xy, 0.0
+                    self.P[:] = np.diag([float(np.max(var_xy)), 0.5 ** 2])
+                    return
+                for i in range(2):  # a slip: the position follows the odometry, the velocity is kept
+                    self.x[i] = (float(p_xy[i]), xs[i][1])
+                    self.P[i] = Ps[i]
+                    self.P[i][0, :] = self.P[i][:, 0] = 0.0
+                    self.P[i][0, 0] = var_xy[i]
+                return
+            self._in_row = 0
         for i in range(2):
-            x = F @ self.x[i]
-            P = F @ self.P[i] @ F.T + Q
+            x, P = xs[i], Ps[i]
             S = P[0, 0] + var_xy[i]
             K = P[:, 0] / S
             self.x[i] = x + K * (p_xy[i] - x[0])
@@ -133,17 +169,22 @@ class PoseEkf:
         self.reset_counter = 0
         self.corrections = 0
         self.rejected = 0
-        self.vel = VelocityKF(self.cfg.velocity_accel_sigma_m_s2)
+        self.vel = VelocityKF(self.cfg.velocity_accel_sigma_m_s2, self.cfg.velocity_jump_m, self.cfg.velocity_max_jumps)
         self.odom = np.zeros(3)
         self.match_cov = np.zeros((3, 3))
         self.t_s: float | None = None
         self.t_good_s: float | None = None
         self._coast_var = 0.0
+        self._vel_odom: tuple[np.ndarray, np.ndarray] | None = None  # the odometry's inertial velocity and covariance
 
     # ------------------------------------------------------------------ prediction
-    def update_odometry(self, t_s: float, odom_pose, match_cov, drift_cov, ok: bool = True) -> None:
+    def update_odometry(self, t_s: float, odom_pose, match_cov, drift_cov, ok: bool = True,
+                        velocity_xy=None, velocity_cov=None) -> None:
         """One laser odometry step: the odometry pose (x, y, psi) at ``t_s``, its covariance
-        relative to the current keyframe and the drift frozen in at this step (odometry frame)."""
+        relative to the current keyframe and the drift frozen in at this step (odometry frame).
+        ``velocity_xy`` (2,) and ``velocity_cov`` (2x2), odometry frame: the odometry's own
+        (IMU-aided) velocity; when given it is the output velocity instead of the filter on the
+        odometry positions (which, along a degenerate corridor, has no position to follow)."""
         O = np.asarray(odom_pose, dtype=float)
         D = np.asarray(drift_cov, dtype=float)
         P_before = self.P.copy()
@@ -161,6 +202,8 @@ class PoseEkf:
             self._coast_var += (self.cfg.coast_growth_m_s * max(t_s - self.t_s, 0.0)) ** 2
         var = np.maximum(np.diag(self.match_cov)[:2] + self._coast_var, self.cfg.velocity_meas_floor_m ** 2)
         self.vel.update(t_s, O[:2], var)
+        self._vel_odom = None if velocity_xy is None else (np.asarray(velocity_xy, float)[:2].copy(),
+                                                           np.asarray(velocity_cov, float)[:2, :2].copy())
         self.t_s = t_s
 
     def _drift_map(self, O: np.ndarray) -> np.ndarray:
@@ -211,6 +254,25 @@ class PoseEkf:
                      math.degrees(wrap_angle(jump[2])), self.reset_counter)
         return True
 
+    def shift_frame(self, transform_xy_psi) -> None:
+        """Move the map frame rigidly (loop closure: ``T`` = new map <- old map): ``F <- T (+) F``,
+        the covariance rotated with it; a jump beyond ``reset_jump_*`` bumps ``reset_counter``."""
+        T = np.asarray(transform_xy_psi, dtype=float)
+        before = self.pose_xy_psi()
+        self.F = se2_compose(T, self.F)
+        self.F[2] = wrap_angle(self.F[2])
+        c, s = math.cos(T[2]), math.sin(T[2])
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self.P = R @ self.P @ R.T
+        for e in self.history:
+            e.P_before = R @ e.P_before @ R.T
+        jump = self.pose_xy_psi() - before
+        if (math.hypot(jump[0], jump[1]) > self.cfg.reset_jump_m
+                or abs(wrap_angle(jump[2])) > math.radians(self.cfg.reset_jump_deg)):
+            self.reset_counter = (self.reset_counter + 1) % 256
+            log.info("map frame shifted by (%.3f m, %.2f deg): reset_counter %d", math.hypot(jump[0], jump[1]),
+                     math.degrees(wrap_angle(jump[2])), self.reset_counter)
+
     def _odom_at(self, t_s: float) -> tuple[int, np.ndarray, np.ndarray]:
         """Index of the last entry at or before ``t_s`` (or the first), and the odometry pose and
         match covariance at ``t_s`` (linear interpolation between the neighbouring scans)."""
@@ -241,6 +303,9 @@ class PoseEkf:
         """Horizontal velocity (2,) in the map frame and its 2x2 covariance."""
         c, s = math.cos(self.F[2]), math.sin(self.F[2])
         R = np.array([[c, -s], [s, c]])
+        if self._vel_odom is not None:
+            v, Cv = self._vel_odom
+            return R @ v, R @ Cv @ R.T
         return R @ self.vel.velocity, R @ np.diag(self.vel.velocity_var) @ R.T
 
     def lost(self, t_s: float) -> bool:

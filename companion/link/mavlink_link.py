@@ -12,7 +12,9 @@ We are sysid 1, compid 191 (MAV_COMP_ID_ONBOARD_COMPUTER): HEARTBEAT at 1 Hz as
 MAV_TYPE_ONBOARD_CONTROLLER / MAV_AUTOPILOT_INVALID; the rates of ATTITUDE, HIGHRES_IMU,
 SCALED_PRESSURE and LOCAL_POSITION_NED are asked for with MAV_CMD_SET_MESSAGE_INTERVAL (one at a
 time, resent until acknowledged); TIMESYNC requests are sent and the autopilot's are answered
-(:mod:`companion.link.timesync`).
+(:mod:`companion.link.timesync`). The autopilot's state (armed, landed state, global origin, local
+down) is kept in :attr:`MavlinkLink.autopilot` (:mod:`companion.link.autopilot_state`), and the
+COMMAND_ACKs of other commands in :attr:`MavlinkLink.command_acks` for whoever sent them.
 
 Conversions at the wire (the only place):
 
@@ -45,6 +47,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.config import MavlinkConfig, TimesyncConfig
+from companion.link.autopilot_state import AutopilotState
 from companion.link.timesync import Timesync
 from companion.pipeline import ObstacleOutput
 from companion.estimation.pose_ekf import PoseEstimate
@@ -186,6 +189,8 @@ class MavlinkLink:
         self.autopilot_time_s: float | None = None  # the newest ATTITUDE / HIGHRES_IMU stamp (the autopilot's clock)
         self._heartbeat_autopilot_s: float | None = None
         self.autopilot_addr: tuple[str, int] | None = None
+        self.autopilot = AutopilotState()  # armed, landed state, origin, local down (companion/link/autopilot_state.py)
+        self.command_acks: deque = deque(maxlen=64)  # (command, result) of COMMAND_ACKs other than SET_MESSAGE_INTERVAL
         try:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -268,6 +273,7 @@ class MavlinkLink:
         """Protocol side effects of one received message (TIMESYNC, COMMAND_ACK, HEARTBEAT);
         returns the pipeline sample it carries, if any."""
         t = msg.get_type()
+        self.autopilot.on_message(msg)
         if t == "TIMESYNC":
             ans = self.timesync.handle(msg.tc1, msg.ts1, t_recv_ns)
             if ans is not None:
@@ -290,7 +296,10 @@ class MavlinkLink:
             self.autopilot_time_s = t_s
 
     def _on_ack(self, msg) -> None:
-        if msg.command != M.MAV_CMD_SET_MESSAGE_INTERVAL or not self._intervals:
+        if msg.command != M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.command_acks.append((int(msg.command), int(msg.result)))
+            return
+        if not self._intervals:
             return
         req = self._intervals[0]
         if msg.result == M.MAV_RESULT_ACCEPTED:

@@ -11,6 +11,20 @@ simulated time but is held back while the vehicle lags more than ``max_lag_m`` b
 slowed vehicle is never dragged. When no path is found it answers with the vehicle's current
 position (a hold) and flags ``failed``, which the companion reports.
 
+Point 0 of a PX4 request is the autopilot's *desired* setpoint (in a mission: a point running
+along the straight leg, through walls), not the vehicle: a caller with its own pose estimate
+passes it as ``vehicle_ned``. A start just outside free space (the vehicle on the ground below
+the flight band, or closer to a wall than the clearance) is joined by a straight segment to the
+nearest free point within ``rescue_m``, a goal only straight above or below it (never into a
+wall); only those segments may leave free space. When the minimum-snap trajectory cannot be kept
+in free space (tight corners, after ``qp_splits`` subdivisions) the path is flown stop-and-go
+(:mod:`companion.planning.stop_and_go`: rest at each corner, exactly on the path).
+
+Two ways to use it: :meth:`PlannerServer.answer` plans inline (tests, offline); an asynchronous
+driver (``companion/link/planner_io.py``) calls :meth:`PlannerServer.plan_path` in a worker
+thread, :meth:`PlannerServer.install` with the result, and :meth:`PlannerServer.follow` for
+every request (no planning: microseconds).
+
 Frames: requests and answers NED; the configuration space is (north, east, up).
 """
 
@@ -22,7 +36,8 @@ from typing import Callable
 import numpy as np
 
 from companion.planning.configuration_space import ConfigurationSpace
-from companion.planning.rrt_star import RrtStar, RrtStarConfig
+from companion.planning.rrt_star import PlanResult, RrtStar, RrtStarConfig
+from companion.planning.stop_and_go import stop_and_go_trajectory
 from companion.planning.trajectory_qp import Trajectory, TrajectoryConfig, safe_trajectory
 from floorhop.config import Section, param
 
@@ -34,6 +49,8 @@ class PlannerServerConfig(Section):
     max_lag_m: float = param(0.6, "hold the reference while the vehicle is farther than this behind it", "m", ge=0.05)
     lookahead_s: float = param(0.2, "answer with the reference this far ahead", "s", ge=0.0, le=5.0)
     replan_blocked: bool = param(True, "replan when the map shows the remaining path blocked")
+    qp_splits: int = param(6, "subdivisions of a minimum-snap trajectory that leaves free space before the stop-and-go fallback", "", ge=0, le=20)
+    rescue_m: float = param(0.8, "a start outside free space (on the ground, close to a wall) is joined straight to the nearest free point this close (a goal: only straight above or below)", "m", ge=0.0, le=3.0)
     rrt: RrtStarConfig = RrtStarConfig()
     trajectory: TrajectoryConfig = TrajectoryConfig()
 
@@ -49,7 +66,9 @@ class PlanState:
 
 
 def _to_up(p_ned: np.ndarray) -> np.ndarray:
-    return np.array([p_ned[0], p_ned[1], -p_ned[2]])
+    q = np.array(p_ned, float, copy=True)
+    q[..., 2] = -q[..., 2]
+    return q
 
 
 def _to_ned(p_up: np.ndarray) -> np.ndarray:
@@ -68,30 +87,91 @@ class PlannerServer:
         self.failed = False
         self.plans = 0
         self.replans = 0
+        self.last_result: PlanResult | None = None
 
+    # ------------------------------------------------------------------ synchronous use
     def answer(self, t_s: float, request: np.ndarray, cspace: ConfigurationSpace,
-               should_stop: Callable[[], bool] | None = None) -> np.ndarray:
-        req = np.asarray(request, float)
-        if req.shape != (ROWS, COLS):
-            raise ValueError(f"planner request must be {ROWS}x{COLS}, got {req.shape}")
-        pos = req[0, 0:3]
+               should_stop: Callable[[], bool] | None = None, vehicle_ned: np.ndarray | None = None) -> np.ndarray:
+        req = check_request(request)
+        pos = _position(req, vehicle_ned)
         target = req[1, 0:3]
+        if pos is not None and np.all(np.isfinite(target)):
+            if self.needs_plan(target):
+                self.install(t_s, self.plan_path(t_s, pos, target, cspace, should_stop))
+            elif self.cfg.replan_blocked and not self.remaining_free(cspace):
+                self.replans += 1
+                self.install(t_s, self.plan_path(t_s, pos, target, cspace, should_stop))
+        return self.follow(t_s, req, vehicle_ned)
+
+    # ------------------------------------------------------------------ building blocks
+    def needs_plan(self, target_ned: np.ndarray, plan: "PlanState | None" = None) -> bool:
+        """Is ``target_ned`` a new target for the installed plan (or ``plan``)?"""
+        p = self.plan if plan is None else plan
+        return p is None or float(np.linalg.norm(p.target_ned - np.asarray(target_ned, float))) > self.cfg.target_change_m
+
+    def plan_path(self, t_s: float, start_ned, target_ned, cs: ConfigurationSpace,
+                  should_stop: Callable[[], bool] | None = None, cs_plan: ConfigurationSpace | None = None) -> "PlanState | None":
+        """Plan and smooth a path start -> target (NED) in ``cs``; None when there is none. Uses
+        :attr:`rng`; touches no other state (safe in a worker thread while :meth:`follow` runs).
+        With ``cs_plan`` (the same map with more clearance) the path is searched there first, so
+        the smooth trajectory, checked against ``cs``, has room to deviate from it; where
+        ``cs_plan`` has no path (a narrow door), ``cs`` is searched."""
+        start_up, goal_up = _to_up(np.asarray(start_ned, float)), _to_up(np.asarray(target_ned, float))
+        res = None
+        self.last_result = None
+        for space in ([cs_plan] if cs_plan is not None else []) + [cs]:
+            a = nearest_free(space, start_up, self.cfg.rescue_m)
+            b = nearest_free(space, goal_up, self.cfg.rescue_m, vertical_only=True)  # never into a wall
+            if a is None or b is None:
+                continue
+            res = RrtStar(self.cfg.rrt).plan(space, a, b, self.rng, should_stop)
+            self.last_result = res
+            if res.ok:
+                break
+        if res is None or not res.ok:
+            return None
+        path = res.path
+        if np.linalg.norm(a - start_up) > 1e-9:
+            path = np.vstack([start_up, path])
+        if np.linalg.norm(b - goal_up) > 1e-9:
+            path = np.vstack([path, goal_up])
+        extra = [(start_up, a), (b, goal_up)]
+
+        def is_free(pts: np.ndarray) -> np.ndarray:
+            ok = cs.is_free(pts)
+            for p0, p1 in extra:
+                if np.linalg.norm(p1 - p0) > 1e-9:
+                    ok |= _near_segment(pts, p0, p1, 0.25)
+            return ok
+
+        try:
+            traj = safe_trajectory(path, is_free, self.cfg.trajectory, max_splits=self.cfg.qp_splits)
+        except RuntimeError:  # overshoots at tight corners: stop at each corner instead (stays on the path)
+            traj = stop_and_go_trajectory(path, self.cfg.trajectory)
+        return PlanState(np.array(target_ned, float), _to_ned(path), traj, t_s, 0.0, t_s)
+
+    def install(self, t_s: float, plan: "PlanState | None", replan: bool = False) -> None:
+        """Make ``plan`` (from :meth:`plan_path`, None: no path) the one followed from ``t_s``."""
+        self.plans += 1
+        self.replans += int(replan)
+        self.failed = plan is None
+        if plan is not None:
+            plan.t0_s = plan.last_t_s = t_s
+            plan.tau_s = 0.0
+        self.plan = plan
+
+    def follow(self, t_s: float, request: np.ndarray, vehicle_ned: np.ndarray | None = None,
+               hold_ned: np.ndarray | None = None) -> np.ndarray:
+        """The answer block for a request from the installed plan; without one (none yet, or
+        none found) a hold at ``hold_ned`` (default: the vehicle)."""
+        req = check_request(request)
+        pos = _position(req, vehicle_ned)
         out = np.full((ROWS, COLS), np.nan)
-        if not np.all(np.isfinite(pos)):
+        if pos is None:
             return out  # no valid current setpoint: no answer, the autopilot will hold
-        if not np.all(np.isfinite(target)):
-            out[0, 0:3] = pos
-            out[0, 3:6] = 0.0
-            return out
         p = self.plan
-        if p is None or np.linalg.norm(p.target_ned - target) > self.cfg.target_change_m:
-            self._new_plan(t_s, pos, target, cspace, should_stop)
-        elif self.cfg.replan_blocked and not self._remaining_free(cspace):
-            self.replans += 1
-            self._new_plan(t_s, pos, target, cspace, should_stop)
-        p = self.plan
-        if p is None:
-            out[0, 0:3] = pos
+        if p is None or not np.all(np.isfinite(req[1, 0:3])) or self.needs_plan(req[1, 0:3]):
+            out[0, 0:3] = pos if hold_ned is None else hold_ned
             out[0, 3:6] = 0.0
             out[0, 9] = req[0, 9]
             return out
@@ -109,23 +189,63 @@ class PlannerServer:
         out[0, 9] = np.arctan2(v[1], v[0]) if sp > 0.2 else (req[1, 9] if np.isfinite(req[1, 9]) else req[0, 9])
         return out
 
-    def _new_plan(self, t_s, pos_ned, target_ned, cs: ConfigurationSpace, should_stop) -> None:
-        self.plans += 1
-        res = RrtStar(self.cfg.rrt).plan(cs, _to_up(pos_ned), _to_up(target_ned), self.rng, should_stop)
-        if not res.ok:
-            self.plan = None
-            self.failed = True
-            return
-        try:
-            traj = safe_trajectory(res.path, cs.is_free, self.cfg.trajectory)
-        except RuntimeError:
-            self.plan = None
-            self.failed = True
-            return
-        self.failed = False
-        self.plan = PlanState(np.array(target_ned, float), _to_ned(res.path), traj, t_s, 0.0, t_s)
-
-    def _remaining_free(self, cs: ConfigurationSpace) -> bool:
-        p = self.plan
+    def remaining_free(self, cs: ConfigurationSpace, plan: "PlanState | None" = None) -> bool:
+        """Is the rest of the plan's trajectory (from its reference time) still free in ``cs``?
+        The rescue segments at its ends are not checked."""
+        p = self.plan if plan is None else plan
+        if p is None:
+            return True
         t = np.arange(p.tau_s, p.traj.duration_s, 0.1)
-        return bool(len(t) == 0 or cs.is_free(p.traj.sample(t)).all())
+        if len(t) == 0:
+            return True
+        pts = p.traj.sample(t)
+        ends = _to_up(p.path_ned[[0, -1]])
+        far = (np.linalg.norm(pts - ends[0], axis=1) > self.cfg.rescue_m + 0.3) & \
+              (np.linalg.norm(pts - ends[1], axis=1) > self.cfg.rescue_m + 0.3)
+        return bool(cs.is_free(pts[far]).all()) if far.any() else True
+
+
+def check_request(request: np.ndarray) -> np.ndarray:
+    req = np.asarray(request, float)
+    if req.shape != (ROWS, COLS):
+        raise ValueError(f"planner request must be {ROWS}x{COLS}, got {req.shape}")
+    return req
+
+
+def _position(req: np.ndarray, vehicle_ned: np.ndarray | None) -> np.ndarray | None:
+    """The vehicle's position: ``vehicle_ned`` when given and finite, else point 0 of the request."""
+    if vehicle_ned is not None and np.all(np.isfinite(vehicle_ned)):
+        return np.asarray(vehicle_ned, float)
+    pos = req[0, 0:3]
+    return pos if np.all(np.isfinite(pos)) else None
+
+
+def nearest_free(cs: ConfigurationSpace, p_up: np.ndarray, radius_m: float, vertical_only: bool = False) -> np.ndarray | None:
+    """``p_up`` itself if free, else the nearest free point (north, east, up) of a grid of
+    candidates within ``radius_m`` (steps of about a cell, at most 0.1 m; only straight above or
+    below with ``vertical_only``); None if there is none."""
+    p = np.asarray(p_up, float)
+    if cs.is_free(p[None])[0]:
+        return p
+    if radius_m <= 0:
+        return None
+    step = min(0.1, max(cs.res, radius_m / 12))
+    k = np.arange(-radius_m, radius_m + 1e-9, step)
+    if vertical_only:
+        d = np.stack([np.zeros_like(k), np.zeros_like(k), k], axis=1)
+    else:
+        d = np.stack(np.meshgrid(k, k, k, indexing="ij"), axis=-1).reshape(-1, 3)
+    r = np.linalg.norm(d, axis=1)
+    d, r = d[r <= radius_m], r[r <= radius_m]
+    cand = p + d
+    free = cs.is_free(cand)
+    if not free.any():
+        return None
+    return cand[free][int(np.argmin(r[free]))]
+
+
+def _near_segment(pts: np.ndarray, a: np.ndarray, b: np.ndarray, tol_m: float) -> np.ndarray:
+    """(N, 3) points within ``tol_m`` of the segment a-b."""
+    ab = b - a
+    t = np.clip(((pts - a) @ ab) / float(ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) <= tol_m

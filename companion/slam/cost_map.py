@@ -5,6 +5,12 @@ the distance to the nearest ZERO pixel), the exact Euclidean distance ``d`` (m) 
 centre to the nearest obstacle centre follows, and the likelihood field ``exp(-d^2 / (2 sigma^2))``
 scores a scan end point (Thrun's likelihood-field model, Olson 2009's correlative cost).
 
+With ``obstacle_offset_m`` (the mean offset of each obstacle cell's hits from its centre,
+:meth:`companion.slam.occupancy_grid.OccupancyGrid.crop_hit_offsets`) the distance is measured
+to the nearest obstacle's hit point instead of its centre (the nearest obstacle cell from
+OpenCV's labelled distance transform, then the exact distance to its point): a wall between two
+cell centres stays where it was seen, not half a cell to one side.
+
 For branch and bound the field is quantised to ``uint8`` (0..255, so sums are exact integers) and
 max-pooled into a pyramid: level ``h`` holds at cell ``(r, c)`` the maximum of level 0 over
 ``[r, r + 2^h) x [c, c + 2^h)`` (Cartographer's precomputation grids, built by doubling windows).
@@ -23,7 +29,8 @@ class CostMap:
     """Distance (m) to the nearest obstacle for each cell, with likelihood fields on demand."""
 
     def __init__(
-        self, obstacle_mask: np.ndarray, resolution_m: float, origin_xy_m: np.ndarray, free_mask: np.ndarray | None = None
+        self, obstacle_mask: np.ndarray, resolution_m: float, origin_xy_m: np.ndarray, free_mask: np.ndarray | None = None,
+        obstacle_offset_m: np.ndarray | None = None,
     ) -> None:
         mask = np.asarray(obstacle_mask, dtype=bool)
         if mask.ndim != 2 or min(mask.shape) == 0:
@@ -35,12 +42,30 @@ class CostMap:
         if self.free_mask is not None and self.free_mask.shape != mask.shape:
             raise ValueError(f"free mask {self.free_mask.shape} and obstacle mask {mask.shape} differ in shape")
         self.n_obstacles = int(mask.sum())
+        self.nearest_xy_m: np.ndarray | None = None  # with obstacle offsets: each cell's nearest obstacle point
         if self.n_obstacles == 0:
             self.distance_m = np.full(mask.shape, np.inf, dtype=np.float32)
-        else:
+        elif obstacle_offset_m is None:
             img = np.where(mask, 0, 255).astype(np.uint8)  # obstacles must be 0 for OpenCV
             d = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
             self.distance_m = (d * self.resolution_m).astype(np.float32)
+        else:
+            off = np.asarray(obstacle_offset_m, dtype=np.float32)
+            if off.shape != mask.shape + (2,):
+                raise ValueError(f"obstacle offsets {off.shape} do not match the obstacle mask {mask.shape} (+ 2)")
+            img = np.where(mask, 0, 255).astype(np.uint8)
+            _, labels = cv2.distanceTransformWithLabels(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE,
+                                                        labelType=cv2.DIST_LABEL_PIXEL)
+            rc = np.argwhere(mask)  # raster order: label k is the k-th obstacle cell (1-based)
+            pt = rc[:, ::-1].astype(np.float32) + off[rc[:, 0], rc[:, 1]] / np.float32(self.resolution_m)  # (col, row)
+            near = pt[labels.reshape(-1) - 1]
+            rows, cols = mask.shape
+            cc, rr = np.meshgrid(np.arange(cols, dtype=np.float32), np.arange(rows, dtype=np.float32))
+            dx = cc.reshape(-1) - near[:, 0]
+            dy = rr.reshape(-1) - near[:, 1]
+            self.distance_m = (np.sqrt(dx * dx + dy * dy) * np.float32(self.resolution_m)).reshape(mask.shape)
+            # the nearest obstacle point of every cell (map frame, m): exact sub-cell reads
+            self.nearest_xy_m = (self.origin_xy_m + (near.astype(np.float64) + 0.5) * self.resolution_m).reshape(mask.shape + (2,))
         self._fields: dict[float, np.ndarray] = {}
 
     @classmethod
@@ -51,10 +76,12 @@ class CostMap:
         origin_xy_m: np.ndarray,
         occupied_logodds: float = 0.0,
         free_logodds: float = -0.1,
+        obstacle_offset_m: np.ndarray | None = None,
     ) -> "CostMap":
-        """Obstacles: log-odds above ``occupied_logodds``; known free: below ``free_logodds``."""
+        """Obstacles: log-odds above ``occupied_logodds``; known free: below ``free_logodds``;
+        ``obstacle_offset_m``: sub-cell hit offsets (see the module docstring)."""
         lo = np.asarray(log_odds)
-        return cls(lo > occupied_logodds, resolution_m, origin_xy_m, lo < free_logodds)
+        return cls(lo > occupied_logodds, resolution_m, origin_xy_m, lo < free_logodds, obstacle_offset_m)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -111,6 +138,44 @@ class CostMap:
         val = np.where(ok, val, 0.0)
         grad = np.stack([np.where(ok, gx, 0.0), np.where(ok, gy, 0.0)], axis=1)
         return val, grad
+
+
+    def _nearest(self, xy_m: np.ndarray):
+        """(distance, q - nearest obstacle point (N, 2), inside mask) with obstacle offsets."""
+        q = np.asarray(xy_m, dtype=np.float64).reshape(-1, 2)
+        rows, cols = self.distance_m.shape
+        c = np.floor((q[:, 0] - self.origin_xy_m[0]) / self.resolution_m).astype(np.int64)
+        r = np.floor((q[:, 1] - self.origin_xy_m[1]) / self.resolution_m).astype(np.int64)
+        ok = (c >= 0) & (r >= 0) & (c < cols) & (r < rows)
+        m = self.nearest_xy_m[np.where(ok, r, 0), np.where(ok, c, 0)]
+        d = np.where(ok[:, None], q - m, 0.0)
+        return np.where(ok, np.hypot(d[:, 0], d[:, 1]), np.inf), d, ok
+
+    def distance_and_gradient(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distance to the nearest obstacle (m) at map-frame points (N, 2) (bilinear; exact to the
+        nearest obstacle point with obstacle offsets), its gradient (N, 2; about the obstacle's
+        outward normal near a wall) and a mask of the points inside the map (elsewhere distance
+        inf, gradient 0)."""
+        if self.nearest_xy_m is not None:
+            dist, d, ok = self._nearest(xy_m)
+            g = np.where(ok[:, None], d / np.maximum(dist, 1e-9)[:, None], 0.0)
+            return dist, g, ok
+        d = self.distance_m
+        rows, cols = d.shape
+        u = (np.asarray(xy_m, dtype=np.float64) - self.origin_xy_m) / self.resolution_m - 0.5
+        c0 = np.floor(u[:, 0]).astype(np.int64)
+        r0 = np.floor(u[:, 1]).astype(np.int64)
+        ok = (c0 >= 0) & (r0 >= 0) & (c0 < cols - 1) & (r0 < rows - 1)
+        c0c, r0c = np.where(ok, c0, 0), np.where(ok, r0, 0)
+        ax, ay = u[:, 0] - c0, u[:, 1] - r0
+        f00, f01 = d[r0c, c0c], d[r0c, c0c + 1]
+        f10, f11 = d[r0c + 1, c0c], d[r0c + 1, c0c + 1]
+        val = (1 - ay) * ((1 - ax) * f00 + ax * f01) + ay * ((1 - ax) * f10 + ax * f11)
+        gx = ((1 - ay) * (f01 - f00) + ay * (f11 - f10)) / self.resolution_m
+        gy = ((1 - ax) * (f10 - f00) + ax * (f11 - f01)) / self.resolution_m
+        ok &= np.isfinite(val)
+        grad = np.stack([np.where(ok, gx, 0.0), np.where(ok, gy, 0.0)], axis=1)
+        return np.where(ok, val, np.inf), grad, ok
 
 
 def max_pool_pyramid(score: np.ndarray, levels: int, out: np.ndarray | None = None) -> list[np.ndarray]:

@@ -32,7 +32,6 @@ import numpy as np
 from companion.slam.correlative_matcher import CorrelativeMatcher, MatcherConfig, SearchResult
 from companion.slam.cost_map import CostMap
 from companion.slam.occupancy_grid import OccupancyGrid
-from companion.slam.pose_graph import PoseGraph
 from floorhop.config import Section, param
 from floorhop.geometry import se2_between, wrap_angle
 
@@ -115,14 +114,19 @@ class LoopClosureVerifier:
         c = self.config
         return min(c.radius_sigma_k * sigma_m + c.radius_base_m, c.radius_max_m)
 
-    def candidates(self, poses: np.ndarray, cum_var_xy: np.ndarray, new_id: int) -> list[int]:
+    def candidates(self, poses: np.ndarray, cum_var_xy: np.ndarray, new_id: int,
+                   floors: np.ndarray | None = None) -> list[int]:
         """Earlier keyframes near keyframe ``new_id`` (poses (K, 3), cumulative translation
-        variance (K,) along the chain), nearest first, at least ``min_gap_keyframes`` apart."""
+        variance (K,) along the chain), nearest first, at least ``min_gap_keyframes`` apart;
+        with ``floors`` (K,) only those on the new keyframe's floor."""
         c = self.config
         last = new_id - c.min_gap_keyframes
         if last < 0:
             return []
         d = np.hypot(*(poses[: last + 1, :2] - poses[new_id, :2]).T)
+        if floors is not None:
+            floors = np.asarray(floors)
+            d = np.where(floors[: last + 1] == floors[new_id], d, np.inf)
         sigma = np.sqrt(np.maximum(cum_var_xy[new_id] - cum_var_xy[: last + 1], 0.0))
         r = np.minimum(c.radius_sigma_k * sigma + c.radius_base_m, c.radius_max_m)
         ok = np.flatnonzero(d <= r)
@@ -136,12 +140,20 @@ class LoopClosureVerifier:
 
     # ---- verification ---------------------------------------------------------------------
     def local_map(self, keyframes, old_id: int, new_id: int, centre_xy: np.ndarray, reach_m: float) -> CostMap | None:
-        """Cost map of the old keyframe's neighbours (ids older than the recent window only)."""
+        """Cost map of the old keyframe's neighbours (ids older than the recent window only; when
+        keyframes have a ``floor``, only those on the old keyframe's floor)."""
         c = self.config
         lo, hi = max(0, old_id - c.neighbour_keyframes), min(old_id + c.neighbour_keyframes, new_id - c.min_gap_keyframes)
         g = OccupancyGrid(*self._grid_args)
+        floor = getattr(keyframes[old_id], "floor", None)
+        used = 0
         for k in range(lo, hi + 1):
+            if getattr(keyframes[k], "floor", None) != floor:
+                continue
             g.integrate_scan(keyframes[k].pose_xy_theta, keyframes[k].points_xy_m)
+            used += 1
+        if not used:
+            return None
         half = reach_m + c.window_xy_m + self._margin
         crop, origin = g.crop(centre_xy - half, centre_xy + half)
         cm = CostMap.from_log_odds(crop, g.resolution_m, origin, self._occ)
@@ -208,6 +220,8 @@ class LoopCloser:
     def __init__(self, slam, config: LoopClosureConfig | None = None, optimiser: str = "isam2") -> None:
         self.config = cfg = config or LoopClosureConfig()
         sc = slam.config
+        from companion.slam.pose_graph import PoseGraph  # gtsam: imported when a closer is made, not with the config
+
         self.slam = slam
         self.graph = PoseGraph(optimiser)
         self.verifier = LoopClosureVerifier(cfg, sc.matcher, slam.match_inputs, sc.resolution_m, sc.p_hit, sc.p_miss,

@@ -37,17 +37,18 @@ class MultiLayerMap:
     """Layers per floor elevation; ``select(elevation_m)`` returns the layer to use (opening one)."""
 
     def __init__(self, resolution_m: float = 0.05, p_hit: float = 0.7, p_miss: float = 0.4,
-                 same_floor_m: float = 1.0, clamp_logodds: float = 6.0) -> None:
+                 same_floor_m: float = 1.0, clamp_logodds: float = 6.0, track_hits: bool = True) -> None:
         if same_floor_m <= 0:
             raise ValueError(f"same_floor_m must be positive, got {same_floor_m}")
         self.resolution_m = float(resolution_m)
         self.p_hit, self.p_miss, self.clamp_logodds = float(p_hit), float(p_miss), float(clamp_logodds)
+        self.track_hits = bool(track_hits)  # sub-cell hit offsets per cell (OccupancyGrid.track_hits)
         self.same_floor_m = float(same_floor_m)
         self.layers: list[Layer] = []
         self.current: Layer | None = None
 
     def new_grid(self) -> OccupancyGrid:
-        return OccupancyGrid(self.resolution_m, self.p_hit, self.p_miss, self.clamp_logodds)
+        return OccupancyGrid(self.resolution_m, self.p_hit, self.p_miss, self.clamp_logodds, self.track_hits)
 
     def layer_at_elevation(self, elevation_m: float) -> Layer | None:
         """The known layer nearest ``elevation_m`` if within ``same_floor_m``, else None."""

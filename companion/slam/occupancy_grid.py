@@ -8,7 +8,14 @@ Integrating a scan adds ``l_hit`` to each cell holding a beam end point and ``l_
 each cell a beam crosses before it, each cell at most once per scan, hits winning over misses
 (as Cartographer's range-data inserter). Log-odds are stored unclamped so a scan can be taken out
 again exactly (``weight=-1``: a sliding-window local map); clamping applies when reading
-probabilities. Pure numpy.
+probabilities.
+
+Sub-cell hits (``track_hits``): the grid also keeps, per cell, the sum of its beam end points'
+offsets from the cell centre and their count (weighted as the log-odds), so a cost map can put a
+wall where its hits are rather than at the cell centres (:meth:`crop_hit_offsets`). A wall face
+on a cell boundary otherwise snaps to the centres half a cell to either side, and a pose off by
+a millimetre decides which side new scans fill: the matcher then drags the pose by up to half a
+cell, and the map with it. Pure numpy.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ class OccupancyGrid:
         p_hit: float = 0.7,
         p_miss: float = 0.4,
         clamp_logodds: float = 6.0,
+        track_hits: bool = False,
     ) -> None:
         if resolution_m <= 0:
             raise ValueError(f"resolution_m must be positive, got {resolution_m}")
@@ -47,6 +55,9 @@ class OccupancyGrid:
         self.clamp_logodds = float(clamp_logodds)
         self.origin_xy_m = np.zeros(2)
         self.log_odds = np.zeros((0, 0), dtype=np.float32)
+        # per cell: summed hit offsets from the centre (m, x and y) and the hit weight (track_hits)
+        self.hit_sum_m = np.zeros((0, 0, 2), dtype=np.float32) if track_hits else None
+        self.hit_weight = np.zeros((0, 0), dtype=np.float32) if track_hits else None
 
     # ---- geometry -------------------------------------------------------------------------
     @property
@@ -73,6 +84,9 @@ class OccupancyGrid:
             hi = (np.ceil(hi / _CHUNK) * _CHUNK).astype(np.int64)
             self.origin_xy_m = lo * res
             self.log_odds = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), dtype=np.float32)
+            if self.hit_weight is not None:
+                self.hit_sum_m = np.zeros(self.log_odds.shape + (2,), dtype=np.float32)
+                self.hit_weight = np.zeros(self.log_odds.shape, dtype=np.float32)
             return
         cur_lo = np.round(self.origin_xy_m / res).astype(np.int64)
         cur_hi = cur_lo + np.array([cols, rows])
@@ -85,6 +99,12 @@ class OccupancyGrid:
         grown[r0 : r0 + rows, c0 : c0 + cols] = self.log_odds
         self.log_odds = grown
         self.origin_xy_m = new_lo * res
+        if self.hit_weight is not None:
+            hs = np.zeros(grown.shape + (2,), dtype=np.float32)
+            hs[r0 : r0 + rows, c0 : c0 + cols] = self.hit_sum_m
+            hw = np.zeros(grown.shape, dtype=np.float32)
+            hw[r0 : r0 + rows, c0 : c0 + cols] = self.hit_weight
+            self.hit_sum_m, self.hit_weight = hs, hw
 
     # ---- integration ----------------------------------------------------------------------
     def integrate_scan(
@@ -142,6 +162,11 @@ class OccupancyGrid:
         patch = self.log_odds[c0[1] : c1[1], c0[0] : c1[0]]  # a view: updates land in the grid
         patch[miss.reshape(patch.shape)] += np.float32(weight * self.l_miss)
         patch[hit.reshape(patch.shape)] += np.float32(weight * self.l_hit)
+        if self.hit_weight is not None and len(hits):
+            cell = ec[: len(hits)] + c0  # (col, row) in the grid
+            off = (end_c[: len(hits)] - cell - 0.5) * res  # from the cell centre (m)
+            np.add.at(self.hit_weight, (cell[:, 1], cell[:, 0]), np.float32(weight))
+            np.add.at(self.hit_sum_m, (cell[:, 1], cell[:, 0]), (weight * off).astype(np.float32))
 
     # ---- read-out -------------------------------------------------------------------------
     def clamped_log_odds(self) -> np.ndarray:
@@ -168,6 +193,27 @@ class OccupancyGrid:
         if c1 > c0 and r1 > r0:
             out[r0 - lo[1] : r1 - lo[1], c0 - lo[0] : c1 - lo[0]] = self.log_odds[r0:r1, c0:c1]
         return out, self.origin_xy_m + lo * res
+
+    def crop_hit_offsets(self, xy_min_m: np.ndarray, xy_max_m: np.ndarray) -> np.ndarray | None:
+        """Mean offset (m, x and y) of the hits of each cell of the same box as :meth:`crop` from
+        the cell centre, (rows, cols, 2) float32, zero where a cell has no hits; None without
+        ``track_hits``."""
+        if self.hit_weight is None:
+            return None
+        res = self.resolution_m
+        lo = np.floor((np.asarray(xy_min_m, float) - self.origin_xy_m) / res).astype(np.int64)
+        hi = np.floor((np.asarray(xy_max_m, float) - self.origin_xy_m) / res).astype(np.int64) + 1
+        out = np.zeros((hi[1] - lo[1], hi[0] - lo[0], 2), dtype=np.float32)
+        rows, cols = self.shape
+        c0, r0 = max(lo[0], 0), max(lo[1], 0)
+        c1, r1 = min(hi[0], cols), min(hi[1], rows)
+        if c1 > c0 and r1 > r0:
+            w = self.hit_weight[r0:r1, c0:c1]
+            m = self.hit_sum_m[r0:r1, c0:c1] / np.maximum(w, np.float32(1e-6))[..., None]
+            m[w < 0.5] = 0.0
+            half = np.float32(0.5 * res)
+            out[r0 - lo[1] : r1 - lo[1], c0 - lo[0] : c1 - lo[0]] = np.clip(m, -half, half)
+        return out
 
     def to_pgm_array(self, occupied_thresh: float = 0.65, free_thresh: float = 0.196) -> np.ndarray:
         """uint8 image in ROS map_server's trinary convention (negate 0), top row = largest y.

@@ -9,13 +9,22 @@ matched scan (40 Hz laser: 10 Hz):
    aligned to the current floor's layer by the correlative matcher
    (:mod:`companion.slam.correlative_matcher`: exact branch-and-bound window search around the
    EKF 1 prediction, default +-0.3 m and +-10 deg, on the distance-transform cost map of the
-   layer's obstacles, then Levenberg-Marquardt refinement and the score-surface covariance);
-2. the matched pose, with that covariance (plus a floor), is returned as a
+   layer's obstacles, measured to the cells' mean hit points (sub-cell: a wall on a cell
+   boundary does not snap half a cell to one side), then Levenberg-Marquardt refinement);
+2. the matched pose, with its covariance (default ``cov_model = hessian``: the point-to-wall
+   information of the scan, :func:`alignment_covariance`, large along a featureless corridor
+   where the matcher's score surface of +-3 cells cannot tell, inflated ``cov_inflation`` for
+   the errors the points, and the consecutive corrections, share through the map; plus a
+   floor), is returned as a
    :class:`companion.pipeline.Correction` stamped with the scan's pose time: EKF 1 applies it as a
    delayed update (``PoseEkf.correct``);
-3. the scan is integrated into the layer at the corrected pose (not while climbing or
-   descending faster than ``max_integrate_vz_m_s``: the slab edges of a stairwell are not walls),
-   and a keyframe (pose, points, layer, and the nearest camera image) is kept for loop closure.
+3. a well-matched scan (or any while the layer is too empty to match) is integrated into the
+   layer at EKF 1's posterior pose (:func:`fused_pose`: a match sliding along a corridor moves it
+   only as far as its covariance allows), without the end points the tilt puts more than
+   ``max_integrate_dz_m`` off the flight height (window sills, slab edges) and not while
+   climbing or descending faster than ``max_integrate_vz_m_s`` (the slab edges of a stairwell
+   are not walls); a keyframe (pose, points, layer, and the nearest camera image) is kept for
+   loop closure.
 
 Floor events (:meth:`on_floor`) select the layer; with ``floor_elevation`` (the altitude
 filter's elevation of a floor index) each update also follows the estimator's refinements of the
@@ -34,10 +43,14 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from pydantic import Field
 
+from companion.estimation.icp import downsample_by_arc, project_degenerate
+from companion.estimation.icp import scan_normals as line_normals
 from companion.slam.correlative_matcher import CorrelativeMatcher, MatcherConfig, adaptive_voxel_filter, voxel_filter
 from companion.slam.cost_map import CostMap
 from companion.slam.multilayer_map import Layer, MultiLayerMap
+from companion.slam.online_loop_closure import OnlineLoopClosureConfig
 from floorhop.config import Section, param
 from floorhop.geometry import se2_between
 
@@ -67,6 +80,13 @@ class SlamConfig(Section):
     min_score: float = param(0.35, "a match scoring below this (normalised) gives no correction", "", ge=0.0, le=1.0)
     cov_floor_m: float = param(0.01, "translation std added to every correction", "m", ge=0.0)
     cov_floor_deg: float = param(0.2, "yaw std added to every correction", "deg", ge=0.0)
+    cov_model: str = param("hessian", "correction covariance: hessian (point-to-wall information of the matched scan: large along a corridor) or score (the matcher's score surface, +-3 cells)", pattern="^(hessian|score)$")
+    cov_point_sigma_m: float = param(0.02, "hessian covariance: std of one point's distance to its wall", "m", ge=1e-4)
+    cov_inflation: float = param(100.0, "hessian covariance: variance multiplier: the points' errors are not independent (map, attitude; x10) and neither are consecutive corrections (10 Hz against the same map cells, the poses they were integrated at: x10 more, one independent correction per second); at 10, EKF 1 took ten a second as independent, claimed 4 mm while 7 cm off and followed the map's own drift along a corridor (two_floor_return seed 3)", "", ge=1.0)
+    cov_inlier_m: float = param(0.1, "hessian covariance: points this close to an obstacle inform the match", "m", ge=0.005)
+    integrate_matched_only: bool = param(True, "integrate only scans whose match was good (or while the layer has too few obstacles to match)")
+    max_integrate_dz_m: float = param(0.25, "integrate only end points the tilt (roll, pitch) leaves within this of the flight height: the map is the slice at that height, a tilted beam far off hits a sill or a slab edge (0: all)", "m", ge=0.0)
+    integrate_max_range_m: float = param(0.0, "integrate only end points this close (0: max_range_m); matching still uses max_range_m", "m", ge=0.0)
     map_margin_m: float = param(0.5, "extra cost-map border around the reach of the scan", "m", ge=0.0)
     integrate_distance_m: float = param(0.1, "integrate a scan once the pose moved this far from the last integrated one", "m", ge=0.0)
     integrate_angle_deg: float = param(3.0, "or turned this much", "deg", ge=0.0)
@@ -80,6 +100,7 @@ class SlamConfig(Section):
     image_max_dt_s: float = param(0.5, "a camera image this close in time is attached to a keyframe", "s", ge=0.0)
     save_interval_s: float = param(5.0, "write the maps into --out this often (wall time; and at exit)", "s", ge=0.1)
     publish_rate_hz: float = param(1.0, "publish each layer on companion/map/<floor> at most this often", "Hz", ge=0.0, le=20.0)
+    loop_closure: OnlineLoopClosureConfig = Field(default_factory=OnlineLoopClosureConfig, description="loop closure during flight (companion/slam/online_loop_closure.py)")
 
 
 @dataclass
@@ -119,7 +140,67 @@ def crop_cost_map(layer: Layer, centre_xy_m: np.ndarray, half_m: float, occupied
     if np.any(hi <= lo):
         return None
     crop, origin = g.crop(lo, hi)
-    return CostMap.from_log_odds(crop, g.resolution_m, origin, occupied_logodds)
+    # sub-cell hit positions when the grid keeps them (walls where they were seen, not at centres)
+    return CostMap.from_log_odds(crop, g.resolution_m, origin, occupied_logodds, obstacle_offset_m=g.crop_hit_offsets(lo, hi))
+
+
+def scan_normals(points_xy_m: np.ndarray, max_gap_m: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (N, 2) of scan points in beam order from their two neighbours, and a mask of
+    the points that have both neighbours within ``max_gap_m``."""
+    p = np.asarray(points_xy_m, dtype=np.float64)
+    n = np.zeros_like(p)
+    ok = np.zeros(len(p), dtype=bool)
+    if len(p) < 3:
+        return n, ok
+    t = p[2:] - p[:-2]
+    gap = np.maximum(np.hypot(*(p[2:] - p[1:-1]).T), np.hypot(*(p[1:-1] - p[:-2]).T))
+    ln = np.hypot(t[:, 0], t[:, 1])
+    ok[1:-1] = (gap <= max_gap_m) & (ln > 1e-9)
+    n[1:-1] = np.stack([-t[:, 1], t[:, 0]], axis=1) / np.maximum(ln, 1e-9)[:, None]
+    return n, ok
+
+
+def alignment_covariance(cost_map: CostMap, points_xy_m: np.ndarray, pose_xy_psi: np.ndarray, sigma_m: float,
+                         inflation: float, inlier_m: float, prior_m: float = 1.0, prior_rad: float = 0.2,
+                         degeneracy_ratio: float = 0.02, spacing_m: float = 0.05, normal_neighbours: int = 3) -> np.ndarray:
+    """Covariance (3x3: x, y, psi) of a matched pose from the point-to-wall information of its
+    scan (as point-to-line ICP): each end point within ``inlier_m`` of an obstacle of the cost map
+    constrains the pose along its normal (from its neighbours in the scan) with std ``sigma_m``;
+    the information, divided by ``inflation``, plus a weak prior (``prior_m``, ``prior_rad``),
+    inverted. Along a featureless corridor the information is small and the variance large,
+    where the matcher's score surface (a few cells around its best pose) cannot tell.
+
+    The points are thinned to one per ``spacing_m`` of scan path and each normal is the line
+    through ``normal_neighbours`` points each side (as the ICP's): normals from the two nearest
+    neighbours are noisy enough (range noise over centimetres) to give a featureless corridor
+    a false centimetre along itself. Degenerate geometry (translation eigenvalue ratio below
+    ``degeneracy_ratio``) has its weakest direction projected out: there only the prior
+    (``prior_m``) remains, so EKF 1 keeps that direction on the odometry."""
+    p = downsample_by_arc(np.asarray(points_xy_m, dtype=np.float64), spacing_m)
+    c, s = math.cos(pose_xy_psi[2]), math.sin(pose_xy_psi[2])
+    w = p @ np.array([[c, s], [-s, c]]) + pose_xy_psi[:2]
+    d, _, inside = cost_map.distance_and_gradient(w)
+    n, ok = line_normals(p, normal_neighbours, 0.3)
+    sel = ok & inside & (d <= inlier_m)
+    nm = n[sel] @ np.array([[c, s], [-s, c]])  # normals in the map frame
+    q = w[sel] - pose_xy_psi[:2]
+    J = np.column_stack([nm, nm[:, 1] * q[:, 0] - nm[:, 0] * q[:, 1]])  # d(n . (R p + t)) / d(x, y, psi)
+    H, _, _ = project_degenerate(J.T @ J / (sigma_m * sigma_m * inflation), degeneracy_ratio)
+    H = H + np.diag([prior_m ** -2, prior_m ** -2, prior_rad ** -2])
+    return np.linalg.inv(H)
+
+
+def fused_pose(pred_xy_psi: np.ndarray, pred_cov: np.ndarray, z_xy_psi: np.ndarray, z_cov: np.ndarray) -> np.ndarray:
+    """The Kalman update of the predicted pose by a pose measurement of the same time (both 3x3
+    covariances): what EKF 1 makes of the correction."""
+    P = np.asarray(pred_cov, dtype=float)
+    nu = np.asarray(z_xy_psi, dtype=float) - pred_xy_psi
+    nu[2] = math.remainder(nu[2], 2 * math.pi)
+    if not np.all(np.isfinite(P)):
+        return np.asarray(z_xy_psi, dtype=float).copy()
+    out = np.asarray(pred_xy_psi, dtype=float) + P @ np.linalg.solve(P + z_cov, nu)
+    out[2] = math.remainder(out[2], 2 * math.pi)
+    return out
 
 
 class OnlineSlam:
@@ -182,17 +263,30 @@ class OnlineSlam:
             return []
         pred = np.asarray(estimate.pose_xy_psi, dtype=float)
         vz = float(estimate.velocity_ned_m_s[2]) if np.isfinite(estimate.velocity_ned_m_s[2]) else 0.0
-        pose, cov, score, matched = self._match(float(step.t_s), layer, pts, pred)
+        z, cov, score, matched = self._match(float(step.t_s), layer, pts, pred)
         self.counts["updates"] += 1
         out = []
+        pose = pred
         if matched:
-            out.append(Correction(float(step.t_s), pose.copy(), cov))
+            out.append(Correction(float(step.t_s), z.copy(), cov))
             self.counts["corrections"] += 1
+            # the map pose is EKF 1's posterior (the correction is of this very scan): a match
+            # sliding along a corridor moves it only as far as its covariance allows
+            pose = fused_pose(pred, estimate.pose_cov_xy_psi, z, cov)
+        bootstrap = z is pred and cov is None and np.isnan(score)  # too few obstacles on the layer to match
         integrate = (not self.localise_only and abs(vz) <= self.cfg.max_integrate_vz_m_s
+                     and (matched or bootstrap or not self.cfg.integrate_matched_only)
                      and self._wants_integration(float(step.t_s), layer, pose))
         if integrate:
             v = self.cfg.integrate_voxel_m
-            layer.grid.integrate_scan(pose, voxel_filter(pts, v) if v > 0 else pts)
+            ip = pts
+            if self.cfg.integrate_max_range_m > 0:
+                ip = ip[np.hypot(ip[:, 0], ip[:, 1]) <= self.cfg.integrate_max_range_m]
+            if self.cfg.max_integrate_dz_m > 0 and np.all(np.isfinite(estimate.rpy_rad[:2])):
+                # height of a level-frame end point (x fwd, y right) above/below the laser's plane
+                dz = -ip[:, 0] * math.tan(estimate.rpy_rad[1]) + ip[:, 1] * math.tan(estimate.rpy_rad[0])
+                ip = ip[np.abs(dz) <= self.cfg.max_integrate_dz_m]
+            layer.grid.integrate_scan(pose, voxel_filter(ip, v) if v > 0 else ip)
             layer.scans += 1
             self.counts["integrated"] += 1
             self._last_integrated[layer.id] = (float(step.t_s), pose.copy())
@@ -209,6 +303,10 @@ class OnlineSlam:
         d = se2_between(last[1], pose)
         return (math.hypot(d[0], d[1]) >= cfg.integrate_distance_m or abs(d[2]) >= math.radians(cfg.integrate_angle_deg)
                 or t_s - last[0] >= cfg.integrate_interval_s)
+
+    def invalidate_cost_map(self) -> None:
+        """Drop the cached cost map (a layer was re-rendered, e.g. after a loop closure)."""
+        self._cost = None
 
     def cost_map(self, t_s: float, layer: Layer, centre_xy_m: np.ndarray) -> CostMap | None:
         """The cost map around ``centre_xy_m`` on ``layer``: cached (the matcher then reuses its
@@ -236,8 +334,12 @@ class OnlineSlam:
             self.counts["low_score"] += 1
             return pred, None, score, False
         fl = np.array([cfg.cov_floor_m ** 2, cfg.cov_floor_m ** 2, math.radians(cfg.cov_floor_deg) ** 2])
-        cov = 0.5 * (mr.covariance + mr.covariance.T) + np.diag(fl)
-        return np.asarray(mr.pose_xy_theta, dtype=float), cov, score, True
+        z = np.asarray(mr.pose_xy_theta, dtype=float)
+        c = mr.covariance
+        if cfg.cov_model == "hessian":
+            c = alignment_covariance(cm, pts, z, cfg.cov_point_sigma_m, cfg.cov_inflation, cfg.cov_inlier_m)
+        cov = 0.5 * (c + c.T) + np.diag(fl)
+        return z, cov, score, True
 
     def _maybe_keyframe(self, t_s: float, layer: Layer, pose: np.ndarray, pts: np.ndarray) -> None:
         cfg = self.cfg

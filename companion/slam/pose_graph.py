@@ -99,10 +99,14 @@ class PoseGraph:
             self._contract(i, j, z)
 
     # --- optimisation -----------------------------------------------------------------------
-    def update(self) -> dict[int, np.ndarray]:
-        """Apply what was added since the last call; returns the current poses."""
+    def update(self, iterations: int = 1) -> dict[int, np.ndarray]:
+        """Apply what was added since the last call; returns the current poses. ``iterations``
+        > 1: iSAM2 relinearises and solves that many times (a large loop correction converges
+        in a few; the contraction ignores it)."""
         if self.optimiser == "isam2":
             self._isam.update(self._new_factors, self._new_values)
+            for _ in range(max(int(iterations), 1) - 1):
+                self._isam.update()
             est = self._isam.calculateEstimate()
             for k in self.order:
                 p = est.atPose2(k)

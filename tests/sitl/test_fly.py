@@ -53,6 +53,14 @@ def test_fly_on_mocap_writes_a_passing_report(tmp_path):
     flight = json.loads((out / "flight.json").read_text())
     assert flight["exit_codes"]["sim"] == 0  # stopped cleanly by SIGINT
     assert any(e["event"] == "mission progress" for e in flight["events"])  # MAVSDK saw the progress
+    # every item's MISSION_ITEM_REACHED, in order, stamped with the autopilot's (simulated) clock
+    reached = [e for e in flight["timeline"] if e["kind"] == "item_reached"]
+    assert [e["seq"] for e in reached] == list(range(flight["mission_items"]))
+    t_reached = [e["t_sim_s"] for e in reached]
+    assert t_reached == sorted(t_reached) and t_reached[1] - t_reached[0] >= 5.0 - 0.04  # the 5 s hold at item 1 (stamps: 20 ms)
+    assert t_reached[-1] <= m["stats"]["t_end_s"]
+    md = (out / "report.md").read_text()
+    assert "## Autopilot events (STATUSTEXT)" in md and "| Armed |" in md and "| Mission item 3 reached |" in md
     # the recordings are complete CSVs
     lines = (out / "sim" / "truth.csv").read_text().splitlines()
     assert len(lines) > 1000 and lines[-1].count(",") == 10

@@ -124,3 +124,24 @@ def test_default_texture_seed_is_the_buildings_and_bad_input(world):
     cam.render(1.0, POS, np.eye(3))
     with pytest.raises(ValueError, match="backwards"):
         cam.render(0.5, POS, np.eye(3))
+
+
+def test_read_noise_is_gaussian_with_the_configured_sigma(world):
+    """Read noise (drawn from a table of normal quantiles): zero mean, the configured std,
+    normal tails, independent from pixel to pixel; measured on a flat grey scene (frames with and
+    without noise differ by the noise, rounded)."""
+    _, caster = world
+    sigma = 3.0
+    quiet = Camera(CameraConfig(**{**EXACT, "noise_sigma_dn": 0.0}), caster, flat_texture, np.random.default_rng(2))
+    noisy = Camera(CameraConfig(**{**EXACT, "noise_sigma_dn": sigma}), caster, flat_texture, np.random.default_rng(2))
+    ref = quiet.render(0.0, POS, np.eye(3)).astype(float)
+    n = np.concatenate([(noisy.render(k / 15.0, POS, np.eye(3)).astype(float) - ref).ravel() for k in range(3)])
+    ok = (ref.ravel() > 20) & (ref.ravel() < 235)  # away from clipping
+    n = n.reshape(3, -1)[:, ok].ravel()
+    assert abs(n.mean()) < 0.03
+    # rounding the noisy value adds about 1/12 of a grey level squared
+    assert n.std() == pytest.approx(math.sqrt(sigma**2 + 1.0 / 12.0), rel=0.02)
+    # normal tails: |rounded difference| >= 7 where |noise| > 6.5 on average over the pixels'
+    # fractional grey levels
+    assert np.mean(np.abs(n) > 2.0 * sigma + 0.5) == pytest.approx(math.erfc((2.0 * sigma + 0.5) / (sigma * math.sqrt(2.0))), abs=0.004)
+    assert abs(np.corrcoef(n[1:], n[:-1])[0, 1]) < 0.02

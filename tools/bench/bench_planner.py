@@ -4,6 +4,10 @@ same wall-clock budget, plus the time to a first cross-floor solution in two_flo
 
     python -m tools.bench.bench_planner [--budget-ms 200] [--trials 10]
 
+The last section measures the companion's path-planning server (``companion/link/planner_io.py``)
+in the lab: map snapshot, configuration space, plan, and the main-thread time per request of
+the threaded node against the synchronous server.
+
 OMPL (``pip install ompl``, the `bench` extra) gets the same state validity test through a
 scalar callback (``ConfigurationSpace.is_free_point``) and the same bounds; both paths are
 reported raw and, for OMPL, after its own ``simplifySolution``.
@@ -126,7 +130,72 @@ def main(argv=None) -> int:
     t = np.array(times)
     print(f"cross-floor first solution (two_floor_office): median {np.median(t):.0f} ms, p90 {np.percentile(t, 90):.0f} ms, "
           f"within 200 ms {np.mean(t <= 200):.0%} of {len(t)}")
+    bench_server(a.trials)
     return 0
+
+
+def _lab_map():
+    """The lab's true walls at flight height as the companion's map layer (known free elsewhere)."""
+    from companion.slam.multilayer_map import MultiLayerMap
+
+    fm = floor_maps(load_building("lab"))[0]
+    m = MultiLayerMap(fm.resolution_m)
+    g = m.add_layer(0.0).grid
+    g.origin_xy_m = fm.origin_xy_m.copy()
+    g.log_odds = np.where(fm.occupancy > 0.5, 3.0, -2.0).astype(np.float32)
+    return m
+
+
+def bench_server(trials: int) -> None:
+    """The path-planning server as the companion runs it, in the lab (partition problem): per new
+    target the map snapshot, the configuration space, the plan (RRT* + minimum-snap QP); per
+    request the main-thread time of the threaded node (answers from the worker's plan) against
+    the baseline, the synchronous server (which blocks the request that needs a plan)."""
+    from companion.link.planner_io import PlannerNode
+    from companion.planning.map_cspace import build_cspace, snapshot_layers
+    from companion.planning.planner_server import PlannerServer
+    from companion.planning.planning_config import PlanningConfig
+
+    m = _lab_map()
+    pc = PlanningConfig()
+    start, goal = np.array([4.0, 3.0, -1.2]), np.array([4.0, 5.4, -1.2])
+    block = np.full((5, 11), np.nan)
+    block[0, 0:3], block[1, 0:3] = start, goal
+    snap_ms, cs_ms, plan_ms, sync_ms, node_ms = [], [], [], [], []
+    for trial in range(trials):
+        t0 = time.perf_counter()
+        snaps = snapshot_layers(m)
+        t1 = time.perf_counter()
+        cover = np.array([start[:2], goal[:2]])
+        cs = build_cspace(snaps, pc.map, cover, (1.2, 1.2))
+        cs_plan = build_cspace(snaps, pc.map, cover, (1.2, 1.2), pc.map.planning_margin_m)
+        t2 = time.perf_counter()
+        srv = PlannerServer(pc.server, rng=np.random.default_rng(trial))
+        ok = srv.plan_path(0.0, start, goal, cs, lambda: time.perf_counter() - t2 > pc.budget_s, cs_plan) is not None
+        t3 = time.perf_counter()
+        snap_ms.append((t1 - t0) * 1e3)
+        cs_ms.append((t2 - t1) * 1e3)
+        plan_ms.append((t3 - t2) * 1e3 if ok else np.nan)
+        base = PlannerServer(pc.server, rng=np.random.default_rng(trial))
+        t4 = time.perf_counter()
+        base.answer(0.0, block, cs)  # the request that makes the plan waits for it
+        sync_ms.append((time.perf_counter() - t4) * 1e3)
+        node = PlannerNode(PlanningConfig(seed=trial), lambda: snapshot_layers(m), threaded=True)
+        try:
+            worst = 0.0
+            for k in range(15):  # 3 s of 5 Hz requests (wall paced), the worker planning meanwhile
+                t5 = time.perf_counter()
+                node.on_estimate(0.2 * k, start)
+                node.on_request(0.2 * k, block)
+                worst = max(worst, time.perf_counter() - t5)
+                time.sleep(0.2)
+            node_ms.append(worst * 1e3)
+        finally:
+            node.close()
+    f = lambda v: f"median {np.nanmedian(v):.1f} ms, max {np.nanmax(v):.1f} ms"  # noqa: E731
+    print(f"planning server, lab partition ({trials} trials, budget {pc.budget_s * 1e3:.0f} ms): map snapshot {f(snap_ms)}; "
+          f"configuration spaces (check + search) {f(cs_ms)}; plan (RRT* + QP) {f(plan_ms)}, found {np.isfinite(plan_ms).mean():.0%}")
+    print(f"  main thread per request: threaded node worst {f(node_ms)}  vs  baseline synchronous server {f(sync_ms)}")
 
 
 if __name__ == "__main__":

@@ -5,8 +5,9 @@ Run: ``python -m tools.bench.bench_raycast [--world two_floor_loops] [--repeat N
 Measures, on a building of about 500 wall segments (vertical panels; the count is printed):
 
 - one 1081-beam laser revolution from a single origin (with 20 beams fanned up and 20 down as
-  mirror-deflected beams are), ``Raycaster.cast`` against a per-ray Python loop baseline (each
-  ray tested against every primitive with numpy, no culling) in the same run;
+  mirror-deflected beams are), ``Raycaster.cast`` (the few-ray path, :mod:`.scan_cast`) against a
+  per-ray Python loop baseline (each ray tested against every primitive with numpy, no culling)
+  and the general path (distance rounds, what scans took before) in the same run;
 - the same scan swept from a moving vehicle (per-beam origins within 3 cm);
 - a 376 x 240 camera frame (90,240 rays from one origin, in the column order the camera casts
   them): ``Raycaster.cast_from`` (the one-origin path), ``Raycaster.cast`` (the general path) and
@@ -32,6 +33,7 @@ import numpy as np
 
 from autopilot_sim.world.building import points_in_polygon, points_in_region
 from autopilot_sim.world.building_file import load_building
+from autopilot_sim.world import raycast
 from autopilot_sim.world.raycast import Raycaster
 from autopilot_sim.world import textures
 from autopilot_sim.world.textures import procedural_intensity, texture_intensity
@@ -166,6 +168,21 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(("procedural_intensity on a camera frame of hits (baseline)",) + timed(
         each(tex_args, lambda h, _: procedural_intensity(h.texture, h.u_m, h.v_m, b.seed)), max(4, args.camera_repeat // 4)))
 
+    # baseline: the general path (slab planes in order, clusters in distance rounds), which
+    # scans took before the few-ray path; appended so that the rows above keep their places
+    few = raycast.FEW_RAYS
+    raycast.FEW_RAYS = 0
+    try:
+        rows.append(("1081-beam scan, one origin, general path (distance rounds; the path before)",) + timed(
+            each(scans, lambda o, d: rc.cast(o, d, 30.0)), args.repeat))
+        rows.append(("1081-beam scan, swept, general path (distance rounds; the path before)",) + timed(
+            each(swept, lambda o, d: rc.cast(o, d, 30.0)), args.repeat))
+        general_scans = [rc.cast(o, d, 30.0).range_m for o, d in scans + swept]
+    finally:
+        raycast.FEW_RAYS = few
+    for (o, d), g in zip(scans + swept, general_scans):
+        assert np.array_equal(rc.cast(o, d, 30.0).range_m, g)
+
     # the vectorised casts and the baselines agree
     for o, d in scans[:2]:
         a, r = rc.cast(o, d, 30.0).range_m, per_ray_loop(b, o, d, 30.0)
@@ -190,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name} | {med:.3f} | {p90:.3f} | {cpu:.3f} |")
     print(f"\nvectorised scan vs per-ray loop: {rows[2][1] / rows[0][1]:.0f}x faster (wall-clock medians), "
           f"{rows[2][3] / rows[0][3]:.0f}x (CPU)")
+    print(f"few-ray scan path vs the general path: {rows[10][3] / rows[0][3]:.2f}x faster (one origin, CPU medians), "
+          f"{rows[11][3] / rows[1][3]:.2f}x (swept)")
     print(f"camera frame, cast_from vs cast: {rows[4][3] / rows[3][3]:.2f}x faster (CPU medians); vs the per-ray loop: "
           f"{rows[5][3] / rows[3][3]:.0f}x")
     print(f"textures, cached tiles vs procedural: {rows[9][3] / rows[7][3]:.1f}x faster (CPU medians)")

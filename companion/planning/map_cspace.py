@@ -1,0 +1,139 @@
+"""The configuration space of the companion's own map (paper Sect. II-E: planning on the map SLAM
+builds, one layer per floor), for the path-planning server.
+
+:func:`snapshot_layers` copies the multi-layer map's log-odds grids (cheap: call it on the thread
+that owns the map, then plan on the copy in any thread); :func:`floor_maps` turns a snapshot into
+:class:`~companion.planning.configuration_space.FloorMap` layers and :func:`build_cspace` into a
+:class:`~companion.planning.configuration_space.ConfigurationSpace`.
+
+What the map does not know, configuration supplies:
+
+- unknown cells (never observed, log-odds exactly 0) are free or occupied per
+  ``cspace.unknown_is_free`` (default free: a mission into a part of the building not yet seen is
+  planned optimistically and replanned when the map shows the path blocked);
+- the grids are padded by ``pad_m`` of unknown cells around the map and around the points the
+  caller must cover (the start and the goal), so a goal beyond the mapped area is a query in
+  unknown space, not outside the configuration space;
+- the ceiling height of a floor (``ceiling_height_m``, capped by the next layer's elevation);
+- passages between floors (stairwell holes) are not mapped yet: every layer has none, so paths
+  stay on one floor.
+
+Frames: the SLAM grids are (north, east) with columns along north and rows along east, as
+:class:`FloorMap` expects; elevation up from the take-off floor. Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.planning.configuration_space import ConfigurationSpace, CSpaceConfig, FloorMap
+from floorhop.config import Section, param
+
+
+class MapPlanningConfig(Section):
+    """How the companion's map becomes the planner's configuration space."""
+
+    ceiling_height_m: float = param(2.8, "ceiling height assumed above every floor (the map does not measure it)", "m", ge=1.0, le=20.0)
+    pad_m: float = param(2.0, "unknown border added around the map and around the start and goal", "m", ge=0.0, le=50.0)
+    planning_margin_m: float = param(0.1, "extra clearance the path is searched with (the smooth trajectory then has room; checked with the normal clearance)", "m", ge=0.0, le=2.0)
+    vertical_slack_m: float = param(0.3, "a same-floor query flies within this of the start's and goal's heights (0: the whole flight band)", "m", ge=0.0, le=10.0)
+    cspace: CSpaceConfig = CSpaceConfig(unknown_is_free=True)
+
+
+@dataclass(frozen=True)
+class LayerSnapshot:
+    """A copy of one map layer: ``log_odds`` (rows = east, cols = north), its cell (0, 0) corner
+    ``origin_xy_m`` (north, east), cell size, and the floor's elevation (m, up)."""
+
+    layer_id: int
+    elevation_m: float
+    log_odds: np.ndarray
+    origin_xy_m: np.ndarray
+    resolution_m: float
+    clamp_logodds: float
+
+
+def snapshot_layers(mlmap) -> list[LayerSnapshot]:
+    """Copies of every layer of a :class:`companion.slam.multilayer_map.MultiLayerMap`."""
+    out = []
+    for layer in mlmap.layers:
+        g = layer.grid
+        out.append(LayerSnapshot(int(layer.id), float(layer.elevation_m), np.array(g.log_odds, np.float32, copy=True),
+                                 np.array(g.origin_xy_m, float, copy=True), float(g.resolution_m), float(g.clamp_logodds)))
+    return out
+
+
+def occupancy_probability(log_odds: np.ndarray, clamp: float) -> np.ndarray:
+    """Occupancy probability per cell, -1 where nothing was observed (log-odds exactly 0)."""
+    l = np.clip(np.asarray(log_odds, np.float64), -clamp, clamp)
+    p = 1.0 / (1.0 + np.exp(-l))
+    p[l == 0.0] = -1.0
+    return p
+
+
+def floor_maps(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
+               cover_xy_m: np.ndarray | None = None) -> list[FloorMap]:
+    """One :class:`FloorMap` per layer (sorted by elevation), all on one padded common extent that
+    contains every layer and ``cover_xy_m`` (N, 2) (north, east) with ``pad_m`` to spare. With no
+    layer (or only empty grids) a single unknown floor at elevation 0 covering ``cover_xy_m``."""
+    cfg = cfg or MapPlanningConfig()
+    snaps = sorted((s for s in snaps if s.log_odds.size), key=lambda s: s.elevation_m) or []
+    res = min((s.resolution_m for s in snaps), default=0.05)
+    pts = [] if cover_xy_m is None else [np.asarray(cover_xy_m, float).reshape(-1, 2)]
+    for s in snaps:
+        rows, cols = s.log_odds.shape
+        pts.append(np.array([s.origin_xy_m, s.origin_xy_m + np.array([cols, rows]) * s.resolution_m]))
+    if not pts:
+        raise ValueError("floor_maps: no map layer and nothing to cover")
+    allp = np.concatenate(pts)
+    lo = np.floor((allp.min(axis=0) - cfg.pad_m) / res) * res
+    hi = np.ceil((allp.max(axis=0) + cfg.pad_m) / res) * res
+    shape = tuple(int(round(v)) for v in ((hi - lo) / res)[::-1])  # (rows, cols)
+    if not snaps:
+        return [FloorMap(0.0, cfg.ceiling_height_m, np.full(shape, -1.0), lo, res)]
+    out = []
+    for k, s in enumerate(snaps):
+        occ = np.full(shape, -1.0)
+        p = occupancy_probability(s.log_odds, s.clamp_logodds)
+        if abs(s.resolution_m - res) < 1e-9:
+            c0, r0 = (int(round(v)) for v in (s.origin_xy_m - lo) / res)
+            occ[r0:r0 + p.shape[0], c0:c0 + p.shape[1]] = p
+        else:  # a coarser layer: nearest-cell resampling onto the common grid
+            centres = lo + (np.stack(np.meshgrid(np.arange(shape[1]), np.arange(shape[0])), axis=-1) + 0.5) * res
+            c = np.floor((centres - s.origin_xy_m) / s.resolution_m).astype(np.int64)
+            ok = (c[..., 0] >= 0) & (c[..., 0] < p.shape[1]) & (c[..., 1] >= 0) & (c[..., 1] < p.shape[0])
+            occ[ok] = p[c[ok][:, 1], c[ok][:, 0]]
+        ceiling = cfg.ceiling_height_m
+        if k + 1 < len(snaps):
+            ceiling = min(ceiling, snaps[k + 1].elevation_m - s.elevation_m)
+        out.append(FloorMap(s.elevation_m, ceiling, occ, lo.copy(), res))
+    return out
+
+
+def build_cspace(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
+                 cover_xy_m: np.ndarray | None = None, heights_up_m: tuple[float, float] | None = None,
+                 extra_margin_m: float = 0.0) -> ConfigurationSpace:
+    """The configuration space of a map snapshot (see :func:`floor_maps`). With ``heights_up_m``
+    (the lowest and highest height, m up, a query must reach) on one floor, only that floor, with
+    its flight band narrowed to those heights -+ ``vertical_slack_m`` (never wider than the
+    configured band): paths stay level instead of wandering through the whole band.
+    ``extra_margin_m`` is added to the obstacle clearance (``planning_margin_m``: the search space)."""
+    cfg = cfg or MapPlanningConfig()
+    floors = floor_maps(snaps, cfg, cover_xy_m)
+    cs_cfg = cfg.cspace
+    if extra_margin_m > 0:
+        cs_cfg = cs_cfg.model_copy(update={"margin_m": cs_cfg.margin_m + float(extra_margin_m)})
+    if heights_up_m is not None and cfg.vertical_slack_m > 0:
+        lo, hi = float(min(heights_up_m)), float(max(heights_up_m))
+        elev = np.array([f.elevation_m for f in floors])
+        k_lo, k_hi = (int(max(0, np.searchsorted(elev, h + cs_cfg.min_height_m, side="right") - 1)) for h in (lo, hi))
+        if k_lo == k_hi:
+            f = floors[k_lo]
+            band_lo = max(cs_cfg.min_height_m, lo - f.elevation_m - cfg.vertical_slack_m)
+            band_hi = min(f.ceiling_height_m - cs_cfg.ceiling_margin_m, hi - f.elevation_m + cfg.vertical_slack_m)
+            if band_hi > band_lo + 0.1:
+                cs_cfg = cs_cfg.model_copy(update={"min_height_m": band_lo, "ceiling_margin_m": f.ceiling_height_m - band_hi})
+                floors = [f]
+    return ConfigurationSpace(floors, cs_cfg)

@@ -1,0 +1,280 @@
+"""Online loop closure (companion/slam/online_loop_closure.py) on the REAL simulated laser, IMU,
+barometer, attitude and camera in ``two_floor_loops``, through the offline companion pipeline.
+
+- A loop through the room of block SW (west corridor, room, south corridor, back: 45 m) with
+  drift injected into the laser odometry (0.25 deg/s yaw bias, 2 % scale) and the front end's
+  scan-to-map corrections off (``slam.min_score: 1``, ``slam.integrate_matched_only: false``:
+  the map is built at the drifting prediction), so that only loop closure can remove the drift:
+  the closure is found (place recognition on the camera images), verified, the graph optimised,
+  the layer re-rendered, EKF 1 re-anchored in steps no larger than the configured jump
+  (``reset_counter`` bumped), and the final error drops.
+- The same keyframes replayed into the paper's loop contraction.
+- The north ring corridor of floor 0, whose walls repeat one poster along its whole length, flown
+  once with place recognition made eager: look-alike places are proposed and verified, none is
+  accepted.
+
+The truth is used only to EVALUATE (and to decide in the test which closures are false)."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from autopilot_sim.world.building_file import load_building
+from companion.config import CompanionConfig
+from companion.estimation.pose_ekf import PoseEkf, PoseEkfConfig
+from companion.pipeline import OdometryOutput, Pipeline
+from companion.slam.loop_closure_io import build_slam_hook
+from companion.slam.online_loop_closure import LoopClosingSlam, LoopClosureBackend, OnlineLoopClosureConfig
+from companion.slam.online_slam import OnlineSlam, SlamConfig
+from companion.sources.sim_trajectory import SimulatedFlight
+from floorhop.config import load_config
+from floorhop.geometry import se2_between, se2_compose, wrap_angle
+from tests.support.loop_flight import CameraFlight, inject_odometry_drift, tour
+
+LOOP = [(4.0, 1.4), (8.7, 1.4), (8.7, 11.7), (1.4, 11.7), (1.4, 1.4), (8.7, 1.4), (8.7, 5.0)]
+CORRIDOR = [(62.6, 2.0), (62.6, 26.0)]  # floor 0's north ring corridor, posters repeated on both walls
+
+
+def fly(points, start_yaw_deg, seed, sets=(), drift=None, record_jobs=False):
+    traj, dur = tour(points, -1.2, speed_m_s=1.5)
+    src = CameraFlight(SimulatedFlight(traj, dur, building="two_floor_loops", seed=seed), 2.0, seed=seed + 1)
+    overrides = [f"pipeline.start_north_m={points[0][0]}", f"pipeline.start_east_m={points[0][1]}",
+                 f"pipeline.start_yaw_deg={start_yaw_deg}", "slam.loop_closure.enabled=true",
+                 "slam.loop_closure.worker=inline", *sets]
+    cfg = load_config(CompanionConfig, None, overrides)
+    pipe = Pipeline(cfg)
+    hook = build_slam_hook(cfg.slam, floor_elevation=lambda k: pipe.altitude.floors[k], clock=time.thread_time)
+    assert isinstance(hook, LoopClosingSlam)
+    pipe.slam = hook
+    grid0 = hook.map.layers[0].grid
+    jobs = []
+    if record_jobs:
+        process = hook.backend.process
+        hook.backend.process = lambda job: (jobs.append(job), process(job))[1]
+    if drift is not None:
+        inject_odometry_drift(pipe, *drift)
+    rows = [(o.estimate.t_s, *o.estimate.pose_xy_psi, o.estimate.reset_counter)
+            for o in pipe.run(src) if isinstance(o, OdometryOutput)]
+    return dict(src=src, pipe=pipe, hook=hook, rows=np.array(rows), grid0=grid0, jobs=jobs, cfg=cfg)
+
+
+def true_pose(src, t):
+    p, e = src.truth(np.atleast_1d(t))
+    return np.column_stack([p[:, 0], p[:, 1], e[:, 2]])
+
+
+def closure_error(src, c):
+    """(m, deg) between an accepted closure's relative pose and the true one."""
+    a, b = true_pose(src, [c.t_old_s, c.t_new_s])
+    d = np.asarray(c.z_xy_psi) - se2_between(a, b)
+    return math.hypot(d[0], d[1]), abs(math.degrees(wrap_angle(d[2])))
+
+
+def distance_to_segments(p, segs):
+    a, d = segs[:, 0], segs[:, 1] - segs[:, 0]
+    t = np.clip(np.einsum("nkj,kj->nk", p[:, None, :] - a[None], d) / np.maximum((d * d).sum(1), 1e-12), 0.0, 1.0)
+    return np.min(np.linalg.norm(p[:, None, :] - (a[None] + t[..., None] * d[None]), axis=2), axis=1)
+
+
+def wall_error(grid, floor=0):
+    occ = np.argwhere(grid.occupied_mask())[:, ::-1]
+    d = distance_to_segments(grid.cell_center_m(occ), load_building("two_floor_loops").true_wall_segments(floor, height_m=1.3))
+    return float(d.mean())
+
+
+@pytest.fixture(scope="module")
+def loop():
+    return fly(LOOP, 0.0, seed=3, sets=("slam.min_score=1.0", "slam.integrate_matched_only=false",
+                                        "slam.loop_closure.place_recognition.max_candidates=1"),
+               drift=(math.radians(0.25), 1.02), record_jobs=True)
+
+
+def test_the_drifting_loop_is_closed_and_the_error_drops(loop):
+    src, hook, rows = loop["src"], loop["hook"], loop["rows"]
+    applied = [c for c in hook.closures if c.applied]
+    assert applied and applied[0].source == "visual"  # found by place recognition on the images
+    for c in hook.closures:  # every accepted closure is a true one
+        e_m, e_deg = closure_error(src, c)
+        assert e_m < 0.25 and e_deg < 2.0, (c.old_id, c.new_id, e_m, e_deg)
+    err = np.hypot(*(rows[:, 1:3] - true_pose(src, rows[:, 0])[:, :2]).T)
+    before = err[rows[:, 0] < applied[0].t_applied_s][-1]  # the drift when the loop closed
+    assert before > 0.5  # measured 0.74 m
+    assert err[-1] < 0.5 * before, (before, err[-1])  # measured 0.29 m at the end (no closure: 0.99 m)
+    ids, t, floor, poses = hook.keyframe_poses(0)
+    kf_err = np.hypot(*(poses[:, :2] - true_pose(src, t)[:, :2]).T)
+    assert kf_err.mean() < 0.3, kf_err.mean()  # measured 0.19 m (the odometry alone: 0.68 m along the flight)
+
+
+def test_the_layer_is_rerendered_at_the_corrected_poses(loop):
+    hook, src = loop["hook"], loop["src"]
+    layer = hook.map.layers[0]
+    assert layer.grid is not loop["grid0"]  # swapped for the re-rendered grid
+    assert all(c.rerendered_floors == (0,) for c in hook.closures if c.applied)
+    # the re-rendered map against one built from the same keyframes' scans at their drifting
+    # poses as submitted (before any closure moved them)
+    assert wall_error(layer.grid) < 0.2, wall_error(layer.grid)  # measured 0.12 m
+    be = LoopClosureBackend(OnlineLoopClosureConfig(proximity=False, visual=False), hook.inner.cfg, hook.map.new_grid)
+    for job in loop["jobs"]:
+        be.process(job)
+    drifting = be.render(0)
+    assert wall_error(layer.grid) < 0.6 * wall_error(drifting), (wall_error(layer.grid), wall_error(drifting))  # 0.39 m
+
+
+def test_reset_counter_bumps_and_no_jump_beyond_the_limit(loop):
+    hook, rows, cfg = loop["hook"], loop["rows"], loop["cfg"].slam.loop_closure
+    assert rows[-1, 4] >= 3  # the 0.7 m correction went out in >= 3 re-anchoring steps
+    assert rows[0, 4] == 0 and np.all(np.diff(rows[:, 4]) >= 0)
+    assert len(hook.frame_steps) >= 3
+    assert all(m <= cfg.max_jump_m + 1e-9 and d <= cfg.max_jump_deg + 1e-9 for _, m, d in hook.frame_steps)
+    step = np.hypot(*np.diff(rows[:, 1:3], axis=0).T)
+    assert step.max() < cfg.max_jump_m + 0.1, step.max()  # motion between outputs is < 6 cm
+    assert hook.pending_m < 1e-6  # everything was handed to EKF 1
+    assert all(np.isfinite(c.optimise_s) and c.optimise_s >= 0 for c in hook.closures)
+
+
+def test_the_papers_contraction_closes_the_same_keyframes(loop):
+    """The flight's keyframes (as handed to the backend) up to just after the loop closed, replayed
+    into the contraction."""
+    src, jobs, hook = loop["src"], loop["jobs"][:76], loop["hook"]  # up to just after the loop closed
+    cfg = loop["cfg"].slam.loop_closure.model_copy(update={"optimiser": "contraction"})
+    be = LoopClosureBackend(cfg, hook.inner.cfg, hook.map.new_grid, hook.backend.recognizer.vocab)
+    closed = [r.closure for r in map(be.process, jobs) if r.closure is not None]
+    assert closed and closed[0].source == "visual"
+    first = closed[0].new_id
+    t = np.array([n.t_s for n in be.nodes[:first + 1]])
+    truth = true_pose(src, t)[:, :2]
+    after = np.hypot(*(np.array([n.pose_xy_theta[:2] for n in be.nodes[:first + 1]]) - truth).T)
+    # dead reckoning over the same chain of relative poses
+    dr = [np.asarray(jobs[0].pose_xy_psi)]
+    for j in jobs[1:first + 1]:
+        dr.append(se2_compose(dr[-1], j.z_from_previous))
+    before = np.hypot(*(np.array(dr)[:, :2] - truth).T)
+    assert after[-1] < 0.3 * before[-1], (before[-1], after[-1])
+    assert after.mean() < 0.7 * before.mean(), (before.mean(), after.mean())
+
+
+def test_repeated_textures_give_no_false_closure():
+    """One pass along the corridor of repeated posters: no place is visited twice, so every
+    accepted closure would be false. Place recognition is made eager (any score, the best one)
+    so that look-alike places are proposed and have to be refused by the scan matching."""
+    f = fly(CORRIDOR, 90.0, seed=8, sets=("slam.loop_closure.place_recognition.min_score=0.05",
+                                          "slam.loop_closure.place_recognition.min_ratio_to_median=1.0",
+                                          "slam.loop_closure.place_recognition.max_candidates=1",
+                                          "slam.loop_closure.place_recognition.exclude_recent=20",
+                                          "slam.loop_closure.verify.min_gap_keyframes=20"))
+    hook, src = f["hook"], f["src"]
+    st = hook.stats
+    assert st["visual_candidates"] >= 10 and st["verifications"] >= 10, st  # measured 37: it was tempted
+    false = []
+    for c in hook.closures:
+        a, b = true_pose(src, [c.t_old_s, c.t_new_s])
+        if math.hypot(*(b[:2] - a[:2])) > 1.0 or closure_error(src, c)[0] > 0.3:
+            false.append((c.old_id, c.new_id))
+    assert false == []
+    assert st["accepted"] == len(hook.closures)
+
+
+def test_frame_shift_moves_ekf1_exactly_and_bumps_reset_counter():
+    ekf = PoseEkf(PoseEkfConfig())
+    ekf.update_odometry(1.0, [2.0, 1.0, 0.3], np.eye(3) * 1e-4, np.zeros((3, 3)))
+    p0 = ekf.pose_xy_psi()
+    T = np.array([0.2, -0.1, math.radians(1.0)])
+    ekf.shift_frame(T)
+    assert np.allclose(ekf.pose_xy_psi(), se2_compose(T, p0)) and ekf.reset_counter == 1
+    ekf.shift_frame([0.01, 0.0, 0.0])  # below reset_jump_m: no re-anchoring
+    assert ekf.reset_counter == 1
+    ekf.update_odometry(1.1, [2.1, 1.0, 0.3], np.eye(3) * 1e-4, np.zeros((3, 3)))  # odometry continues in the new frame
+    assert np.allclose(ekf.pose_xy_psi(), se2_compose([0.01, 0.0, 0.0], se2_compose(T, [2.1, 1.0, 0.3])))
+
+
+def test_a_large_correction_is_split_into_bounded_steps():
+    cfg = OnlineLoopClosureConfig(enabled=True, worker="inline", visual=False, max_jump_m=0.2, max_jump_deg=2.0,
+                                  jump_interval_s=0.0)
+    lcs = LoopClosingSlam(OnlineSlam(SlamConfig()), cfg)
+    lcs.T = np.array([0.9, -0.4, math.radians(7.0)])
+    pose = np.array([5.0, 3.0, 0.4])
+    target = se2_compose(lcs.T, pose)
+    pose0 = pose.copy()
+    for k in range(40):
+        piece = lcs._step(0.1 * k, pose)
+        if piece is None:
+            break
+        new = se2_compose(piece, pose)
+        assert math.hypot(*(new[:2] - pose[:2])) <= 0.2 + 1e-9 and abs(wrap_angle(new[2] - pose[2])) <= math.radians(2.0) + 1e-9
+        pose = new
+    d = target - pose0
+    need = math.ceil(max(math.hypot(d[0], d[1]) / 0.2, 7.0 / 2.0) - 1e-9)  # the larger of the two limits
+    assert need <= k <= need + 1 and np.allclose(pose, target, atol=1e-9), (k, need)
+
+
+def test_config_selects_optimiser_and_switch():
+    assert load_config(CompanionConfig, None, []).slam.loop_closure.enabled is False
+    cfg = load_config(CompanionConfig, None, ["slam.loop_closure.enabled=true", "slam.loop_closure.optimiser=contraction",
+                                              "slam.loop_closure.worker=inline"])
+    hook = build_slam_hook(cfg.slam)
+    assert isinstance(hook, LoopClosingSlam) and hook.graph.optimiser == "contraction"
+    assert isinstance(build_slam_hook(load_config(CompanionConfig, None, []).slam), OnlineSlam)
+    with pytest.raises(Exception):
+        load_config(CompanionConfig, None, ["slam.loop_closure.optimiser=gauss"])
+
+
+def test_the_worker_thread_gives_the_same_closures(loop):
+    """The flight's first 76 keyframes handed to a worker thread: the same closures as inline, and
+    their results applied on the caller's thread (poses, layer, frame correction)."""
+    from companion.slam.online_slam import SlamKeyframe
+
+    jobs, hook = loop["jobs"][:76], loop["hook"]
+    cfg = loop["cfg"].slam.loop_closure.model_copy(update={"worker": "thread"})
+    inner = OnlineSlam(loop["cfg"].slam)
+    lcs = LoopClosingSlam(inner, cfg, hook.backend.recognizer.vocab)
+    try:
+        for job in jobs:
+            inner.keyframes.append(SlamKeyframe(job.id, job.t_s, job.floor, np.asarray(job.pose_xy_psi).copy(),
+                                                job.points_xy_m.astype(np.float32), job.image))
+            lcs._integrated[job.id] = job.integrated
+        grid0 = inner.map.layers[0].grid
+        lcs._submit(jobs[-1].t_s + 10.0)
+        lcs.finish()
+    finally:
+        lcs.close()
+    want = [(c.old_id, c.new_id) for c in hook.closures if c.new_id <= jobs[-1].id]
+    assert want and [(c.old_id, c.new_id) for c in lcs.closures] == want
+    assert inner.map.layers[0].grid is not grid0 and lcs.pending_m > 0.3  # re-rendered; EKF 1 not yet told
+    assert not np.allclose(inner.keyframes[want[0][1]].pose_xy_psi, jobs[want[0][1]].pose_xy_psi)
+
+
+def test_closures_stay_within_a_floor():
+    """Two identical floors (the ring world of test_loop_closure), flown one after the other at the
+    same plan poses, the stairwell edge between them: floor 0's lap closes on floor 0; floor 1's
+    half lap passes exactly over floor 0's places but closes nothing (no own revisit)."""
+    from test_loop_closure import raycast, ring_world, square_truth
+
+    from companion.slam.loop_closure_backend import KeyframeJob
+
+    seg = ring_world()
+    truth = square_truth(laps=1.15)
+    poses = truth + truth[: len(truth) // 2]
+    floors = [0] * len(truth) + [1] * (len(truth) // 2)
+    be = LoopClosureBackend(OnlineLoopClosureConfig(visual=False), SlamConfig(), lambda: OnlineSlam().map.new_grid())
+    rng = np.random.default_rng(2)
+    est = [poses[0].copy()]
+    for k in range(1, len(poses)):  # a heading bias: the loop opens
+        est.append(se2_compose(est[-1], se2_between(poses[k - 1], poses[k]) + np.array([0.0, 0.0, 0.0015])
+                               + rng.normal(0, [0.005, 0.005, 0.0005])))
+    results = []
+    for k, (p, f) in enumerate(zip(poses, floors)):
+        z = None if k == 0 else se2_between(est[k - 1], est[k])
+        results.append(be.process(KeyframeJob(k, float(k), f, est[k], z, raycast(p, seg).astype(float), True, None)))
+    closed = [r.closure for r in results if r.closure is not None]
+    assert closed and all(c.floor == 0 and floors[c.old_id] == floors[c.new_id] == 0 for c in closed)
+    # floor 1's keyframes lie on floor 0's places: proposed without the floor, not with it
+    gp = np.array([n.pose_xy_theta for n in be.nodes])
+    cum = np.array(be._cum_var)
+    k1 = len(poses) - 1
+    assert be.verifier.candidates(gp, cum, k1) and not be.verifier.candidates(gp, cum, k1, np.array(floors))
+    first = closed[0]
+    z_true = se2_between(truth[first.old_id], truth[first.new_id])
+    assert np.hypot(*(first.z_xy_psi[:2] - z_true[:2])) < 0.08
+    assert sorted({be.graph.floor[k] for k in be.graph.order}) == [0, 1]
