@@ -117,12 +117,9 @@ class CostMap:
         """The uint8 score of a cell outside the map (unexplored, far from obstacles)."""
         return int(round(max(unknown_score, 0.0) * 255.0))
 
-    def interpolate(self, xy_m: np.ndarray, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """Bilinear likelihood at map-frame points (N, 2) and its gradient (N, 2) per metre.
-
-        Points whose 2x2 neighbourhood leaves the map get value 0 and gradient 0.
-        """
-        f = self.likelihood(sigma_m)
+    def _bilinear(self, f: np.ndarray, xy_m: np.ndarray):
+        """Bilinear value of the cell-centred grid ``f`` at map-frame points (N, 2), its gradient
+        per metre (gx, gy) and the mask of points whose 2x2 neighbourhood is inside the grid."""
         rows, cols = f.shape
         u = (np.asarray(xy_m, dtype=np.float64) - self.origin_xy_m) / self.resolution_m - 0.5
         c0 = np.floor(u[:, 0]).astype(np.int64)
@@ -135,6 +132,14 @@ class CostMap:
         val = (1 - ay) * ((1 - ax) * f00 + ax * f01) + ay * ((1 - ax) * f10 + ax * f11)
         gx = ((1 - ay) * (f01 - f00) + ay * (f11 - f10)) / self.resolution_m
         gy = ((1 - ax) * (f10 - f00) + ax * (f11 - f01)) / self.resolution_m
+        return val, gx, gy, ok
+
+    def interpolate(self, xy_m: np.ndarray, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bilinear likelihood at map-frame points (N, 2) and its gradient (N, 2) per metre.
+
+        Points whose 2x2 neighbourhood leaves the map get value 0 and gradient 0.
+        """
+        val, gx, gy, ok = self._bilinear(self.likelihood(sigma_m), xy_m)
         val = np.where(ok, val, 0.0)
         grad = np.stack([np.where(ok, gx, 0.0), np.where(ok, gy, 0.0)], axis=1)
         return val, grad
@@ -160,19 +165,7 @@ class CostMap:
             dist, d, ok = self._nearest(xy_m)
             g = np.where(ok[:, None], d / np.maximum(dist, 1e-9)[:, None], 0.0)
             return dist, g, ok
-        d = self.distance_m
-        rows, cols = d.shape
-        u = (np.asarray(xy_m, dtype=np.float64) - self.origin_xy_m) / self.resolution_m - 0.5
-        c0 = np.floor(u[:, 0]).astype(np.int64)
-        r0 = np.floor(u[:, 1]).astype(np.int64)
-        ok = (c0 >= 0) & (r0 >= 0) & (c0 < cols - 1) & (r0 < rows - 1)
-        c0c, r0c = np.where(ok, c0, 0), np.where(ok, r0, 0)
-        ax, ay = u[:, 0] - c0, u[:, 1] - r0
-        f00, f01 = d[r0c, c0c], d[r0c, c0c + 1]
-        f10, f11 = d[r0c + 1, c0c], d[r0c + 1, c0c + 1]
-        val = (1 - ay) * ((1 - ax) * f00 + ax * f01) + ay * ((1 - ax) * f10 + ax * f11)
-        gx = ((1 - ay) * (f01 - f00) + ay * (f11 - f10)) / self.resolution_m
-        gy = ((1 - ax) * (f10 - f00) + ax * (f11 - f01)) / self.resolution_m
+        val, gx, gy, ok = self._bilinear(self.distance_m, xy_m)
         ok &= np.isfinite(val)
         grad = np.stack([np.where(ok, gx, 0.0), np.where(ok, gy, 0.0)], axis=1)
         return np.where(ok, val, np.inf), grad, ok
