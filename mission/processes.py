@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from floorhop.jsonl_file import JsonlTail
+
 log = logging.getLogger(__name__)
 
 CRASH_GRACE_S = 15.0  # wall seconds a vehicle may stay armed after a collision before the flight is abandoned
@@ -89,33 +91,11 @@ class SimWatch:
 
     def __init__(self, sim_dir: Path):
         self.dir = Path(sim_dir)
-        self._events_pos = 0
-        self._partial = ""
+        self._events = JsonlTail(self.dir / "events.jsonl")
 
     def new_events(self) -> list[dict]:
         """Events appended since the last call (complete lines only)."""
-        import json
-
-        p = self.dir / "events.jsonl"
-        try:
-            with open(p, "r") as f:
-                f.seek(self._events_pos)
-                chunk = f.read()
-                self._events_pos = f.tell()
-        except OSError:
-            return []
-        text = self._partial + chunk
-        lines = text.split("\n")
-        self._partial = lines.pop()  # an unfinished line waits for its end
-        out = []
-        for s in lines:
-            try:
-                ev = json.loads(s)
-            except ValueError:
-                continue
-            if isinstance(ev, dict):
-                out.append(ev)
-        return out
+        return self._events.read_new()
 
     def last_truth(self) -> tuple[float, tuple[float, float, float]] | None:
         """(t_s, (north, east, down) m) of the last complete line of ``truth.csv``, or None."""

@@ -36,6 +36,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from floorhop.errors import ConfigError
+from floorhop.jsonl_file import read_jsonl
 from mission.evaluation import GridMap, Metrics, Recording, estimate_deltas, evaluate, floor_indices
 from mission.scenario import Scenario
 
@@ -68,18 +69,6 @@ def _read_csv(path: Path, need: tuple[str, ...]) -> dict[str, np.ndarray]:
             continue
     a = np.array(rows, dtype=float).reshape(-1, len(header))
     return {h: a[:, i] for i, h in enumerate(header)}
-
-
-def _read_jsonl(path: Path) -> list[dict]:
-    out = []
-    for ln in path.read_text().splitlines():
-        try:
-            v = json.loads(ln)
-        except ValueError:
-            continue
-        if isinstance(v, dict):
-            out.append(v)
-    return out
 
 
 def read_pgm(path: Path) -> np.ndarray:
@@ -160,9 +149,9 @@ def load_recording(sim_dir: str | Path, companion_dir: str | Path | None = None)
     events = []
     for p in {sd / "events.jsonl", cd / "events.jsonl"}:
         if p.exists():
-            events += _read_jsonl(p)
+            events += read_jsonl(p).records
     events.sort(key=lambda e: e.get("t_s", 0.0) if isinstance(e.get("t_s"), (int, float)) else 0.0)
-    status = _read_jsonl(cd / "status.jsonl") if (cd / "status.jsonl").exists() else []
+    status = read_jsonl(cd / "status.jsonl", missing_ok=True).records
     return Recording(tr["t_s"], np.stack([tr["north_m"], tr["east_m"], tr["down_m"]], 1), events=events, status=status,
                      maps=_read_maps(list(dict.fromkeys([cd, sd, cd / "maps"]))), **rec_kw)
 

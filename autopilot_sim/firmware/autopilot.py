@@ -74,6 +74,10 @@ def _apply_ekf_params(cfg: EkfConfig, p: ParamStore) -> None:
     cfg.ev_pos_noise_m = float(p.get("EKF2_EVP_NOISE"))
     cfg.ev_yaw_noise_rad = float(p.get("EKF2_EVA_NOISE"))
     cfg.ev_pos_gate = float(p.get("EKF2_EVP_GATE"))
+    cfg.ev_noise_mode = int(p.get("EKF2_EV_NOISE_MD"))
+    cfg.ev_vel_noise_m_s = float(p.get("EKF2_EVV_NOISE"))
+    cfg.ev_vel_gate = float(p.get("EKF2_EVV_GATE"))
+    cfg.ev_quality_min = int(p.get("EKF2_EV_QMIN"))
     cfg.baro_noise_m = float(p.get("EKF2_BARO_NOISE"))
     cfg.noaid_timeout_s = int(p.get("EKF2_NOAID_TOUT")) * 1e-6
 

@@ -19,6 +19,9 @@ re-anchor the state and bump ``reset_counter_xy/z``, deltas in :meth:`Ekf.last_r
 range, magnetometer and the fake position in :mod:`ekf_aiding`; status flags, ratios, counters and
 reset info in :mod:`ekf_status`; the measurement buffers in :mod:`ekf_buffers`.
 
+Vision noise: the sample's covariance bounded below by EKF2_EVP/EVV/EVA_NOISE, or those
+parameters alone (EKF2_EV_NOISE_MD), as in :mod:`ekf_vision`.
+
 Vision loss: ``vision_fusing`` drops ``ev_timeout_s`` after the last fused sample arrived. The
 position then dead-reckons: ``xy_valid`` stays while the last position fusion is at most
 ``noaid_timeout_s`` old (EKF2_NOAID_TOUT) and the horizontal std is under ``max_eph_m``, then
@@ -58,7 +61,7 @@ from floorhop.geometry import euler_to_quat, wrap_angle
 
 log = logging.getLogger(__name__)
 
-_XY, _Z, _YAW = [6, 7], [8], [2]
+_XY, _Z, _YAW, _VEL = [6, 7], [8], [2], [3, 4, 5]
 _BUF_MAX = BUFFER_MAX
 
 
@@ -96,6 +99,7 @@ class Ekf(VisionFusion, AidingFusion):
         self._ev_started, self._ev_counter = False, 0
         self._t_ev_arrival = self._t_ev_fused_arrival = ninf  # arrival clock
         self._t_hpos_fused = self._t_hgt_fused = self._t_ev_hgt_fused = self._t_ev_yaw_fused = ninf  # delayed clock
+        self._t_ev_vel_fused = ninf  # delayed clock
         self._t_range_fused = self._t_fake = ninf
         self._yaw_aligned = self._yaw_from_ev = False
         self._fake_xy: list[float] | None = None
@@ -320,6 +324,11 @@ class Ekf(VisionFusion, AidingFusion):
         self._reset.counter_z += 1
         self._t_hgt_fused = self._t_delayed
         self._fake_z = None
+
+    def _reset_vel(self, v_ned, var) -> None:
+        """Reset the velocity (m/s NED) to a measurement with variances ``var`` ((m/s)^2 per axis)."""
+        self._x.v = [float(v_ned[0]), float(v_ned[1]), float(v_ned[2])]
+        reset_block(self._P, _VEL, list(var))
 
     def _reset_yaw(self, yaw: float, var: float) -> None:
         dyaw = float(wrap_angle(yaw - qyaw(self._x.q)))

@@ -266,6 +266,7 @@ VIS_LOSS_ACTIONS = {1: "Hold, then land after FH_VIS_HOLD_T (descend level soone
 HGT_REF = {0: "Barometric pressure", 2: "Range sensor", 3: "Vision"}
 _HGT_FROM_CFG = {"baro": 0, "range": 2, "vision": 3}
 BOOLEAN = {0: "Disabled", 1: "Enabled"}
+EV_NOISE_MODES = {0: "EV reported (bounded below by the parameters)", 1: "Parameters"}
 
 
 def _b(name: str, default: int, description: str) -> ParamDef:
@@ -321,9 +322,13 @@ def default_param_defs(position: PositionControlConfig | None = None, ekf: EkfCo
         ParamDef("EKF2_EV_DELAY", _R, _EKF.ev_delay_ms, 0.0, 500.0, "ms", "Vision delay relative to the IMU"),
         ParamDef("EKF2_HGT_REF", _I, _HGT_FROM_CFG[_EKF.hgt_ref.value], 0, 3, "", "Height reference", HGT_REF),
         ParamDef("EKF2_EV_CTRL", _I, ev_ctrl, 0, 15, "", "Vision aiding: bit 0 horizontal position, bit 1 vertical position, bit 2 velocity, bit 3 yaw", bitmask=True),
-        ParamDef("EKF2_EVP_NOISE", _R, _EKF.ev_pos_noise_m, 0.0001, 10.0, "m", "Vision position noise when the message has no covariance"),
-        ParamDef("EKF2_EVA_NOISE", _R, _EKF.ev_yaw_noise_rad, 0.0001, 1.0, "rad", "Vision yaw noise when the message has no covariance"),
+        ParamDef("EKF2_EV_NOISE_MD", _I, _EKF.ev_noise_mode, 0, 1, "", "Vision noise source: 0 the message's covariance, each variance bounded below by EKF2_EVP_NOISE / EKF2_EVV_NOISE / EKF2_EVA_NOISE (those when the covariance is unknown); 1 the parameters only", EV_NOISE_MODES),
+        ParamDef("EKF2_EVP_NOISE", _R, _EKF.ev_pos_noise_m, 0.0001, 10.0, "m", "Vision position noise: lower bound of the message's (EKF2_EV_NOISE_MD 0), the value without one or with EKF2_EV_NOISE_MD 1 (PX4 default 0.1)"),
+        ParamDef("EKF2_EVV_NOISE", _R, _EKF.ev_vel_noise_m_s, 0.0001, 10.0, "m/s", "Vision velocity noise: lower bound of the message's (EKF2_EV_NOISE_MD 0), the value without one or with EKF2_EV_NOISE_MD 1"),
+        ParamDef("EKF2_EVA_NOISE", _R, _EKF.ev_yaw_noise_rad, 0.0001, 1.0, "rad", "Vision yaw noise: lower bound of the message's (EKF2_EV_NOISE_MD 0), the value without one or with EKF2_EV_NOISE_MD 1"),
         ParamDef("EKF2_EVP_GATE", _R, _EKF.ev_pos_gate, 1.0, 100.0, "SD", "Vision position innovation gate"),
+        ParamDef("EKF2_EVV_GATE", _R, _EKF.ev_vel_gate, 1.0, 100.0, "SD", "Vision velocity innovation gate"),
+        ParamDef("EKF2_EV_QMIN", _I, _EKF.ev_quality_min, 0, 100, "", "Minimum vision quality (ODOMETRY.quality) for a sample to be used (0: quality ignored)"),
         ParamDef("EKF2_BARO_NOISE", _R, _EKF.baro_noise_m, 0.001, 20.0, "m", "Barometric height noise"),
         ParamDef("EKF2_NOAID_TOUT", _I, int(round(_EKF.noaid_timeout_s * 1e6)), 0, 30_000_000, "us", "Horizontal dead reckoning is valid this long after the last position fusion; then the position is lost and the vehicle descends level (PX4 default 5 s; 1 s here, IMU-only drift indoors). A vision-loss hold (FH_VIS_LOSS_ACT 1, 3) lasts at most this minus the EKF vision timeout (0.4 s)"),
         # --- floorhop failsafes --------------------------------------------------------------

@@ -42,9 +42,11 @@ class MagSample:
 class VisionSample:
     """External pose (ODOMETRY / VISION_POSITION_ESTIMATE), already in NED and in the autopilot's clock.
 
-    ``t_s`` is the time the pose was valid (after TIMESYNC mapping); ``position_var_m2`` and
-    ``yaw_var_rad2`` come from the message's covariance (NaN: use the parameter default).
-    ``reset_counter`` changes on every discontinuity of the source frame.
+    ``t_s`` is the time the pose was valid (after TIMESYNC mapping); ``position_var_m2``,
+    ``yaw_var_rad2`` and ``velocity_var_m2_s2`` (NED, (m/s)^2) come from the message's covariances
+    (NaN or negative: unknown, EKF2 uses EKF2_EVP/EVA/EVV_NOISE; see EKF2_EV_NOISE_MD).
+    ``reset_counter`` changes on every discontinuity of the source frame. ``quality``: ODOMETRY's
+    0..100 (0 unknown), compared with EKF2_EV_QMIN.
     """
 
     t_s: float
@@ -54,6 +56,8 @@ class VisionSample:
     position_var_m2: np.ndarray = field(default_factory=_nan3)
     yaw_var_rad2: float = float("nan")
     reset_counter: int = 0
+    velocity_var_m2_s2: np.ndarray = field(default_factory=_nan3)
+    quality: int = 0
 
 
 @dataclass

@@ -12,7 +12,8 @@ modules never scale or rotate by hand:
 - Covariances: ``pose_covariance`` is the row-major upper triangle of the 6x6 matrix over
   (x, y, z, roll, pitch, yaw): variances sit at indices 0, 6, 11, 15, 18, 20. A NaN first
   element means "unknown" (MAVLink ODOMETRY definition); negative variances are treated as
-  unknown.
+  unknown. ``velocity_covariance`` (same layout over vx vy vz and the rates) is rotated into NED
+  with the message's attitude when the velocity is in MAV_FRAME_BODY_FRD.
 - COMMAND_INT / MISSION_ITEM_INT: global x/y are degrees * 1e7, local x/y are metres * 1e4
   (MAVLink COMMAND_INT definition); the firmware's :class:`MissionItem` keeps lat/lon * 1e7 for
   global frames and metres for local ones.
@@ -136,6 +137,24 @@ def pose_variances(cov) -> tuple[np.ndarray, float]:
     return pos, (yaw if yaw >= 0.0 else float("nan"))
 
 
+def velocity_variances(cov, R_body_to_ned: np.ndarray | None = None) -> np.ndarray:
+    """NED velocity variances [vn ve vd] ((m/s)^2) from ODOMETRY.velocity_covariance (a 21-element
+    upper triangle over vx vy vz and the body rates). ``R_body_to_ned``: the velocity is in
+    MAV_FRAME_BODY_FRD, so its 3x3 block is rotated, ``R C R^T``, and the diagonal kept. All NaN
+    (unknown) when the first element is NaN or a variance is negative or not finite."""
+    c = np.asarray(cov, dtype=float)
+    if c.shape != (21,) or not math.isfinite(c[0]):
+        return np.full(3, np.nan)
+    C = c[[[0, 1, 2], [1, 6, 7], [2, 7, 11]]]
+    d = np.diag(C)
+    if not np.all(np.isfinite(C)) or np.any(d < 0.0):
+        return np.full(3, np.nan)
+    if R_body_to_ned is None:
+        return d.copy()
+    R = np.asarray(R_body_to_ned, dtype=float)
+    return np.einsum("ij,jk,ik->i", R, C, R)
+
+
 def upper_triangle_index(i: int, j: int, n: int = 6) -> int:
     """Index of element (i, j) (i <= j) in a row-major upper triangle of an n x n matrix."""
     if i > j:
@@ -166,6 +185,8 @@ def odometry_to_vision(m, now_s: float) -> VisionSample:
     elif child not in (FRAME_LOCAL_NED, FRAME_LOCAL_FRD):
         v = np.full(3, np.nan)
     pos_var, yaw_var = pose_variances(m.pose_covariance)
+    vel_var = velocity_variances(getattr(m, "velocity_covariance", [float("nan")] * 21),
+                                 quat_to_rot(q) if child == FRAME_BODY_FRD and np.all(np.isfinite(q)) else None)
     return VisionSample(
         t_s=usec_to_s(m.time_usec, now_s),
         position_ned_m=np.array([m.x, m.y, m.z], dtype=float),
@@ -174,6 +195,8 @@ def odometry_to_vision(m, now_s: float) -> VisionSample:
         position_var_m2=pos_var,
         yaw_var_rad2=yaw_var,
         reset_counter=int(getattr(m, "reset_counter", 0)),
+        velocity_var_m2_s2=vel_var,
+        quality=int(getattr(m, "quality", 0)),
     )
 
 

@@ -10,10 +10,10 @@ datagrams are thrown at the companion along the way: they must be counted and dr
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import socket
-import threading
 import time
 
 import numpy as np
@@ -21,7 +21,6 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from autopilot_sim.sensors.config import LaserConfig  # noqa: E402
@@ -32,14 +31,11 @@ from companion.app import CompanionNode  # noqa: E402
 from companion.config import CompanionConfig  # noqa: E402
 from floorhop.geometry import euler_to_rot, quat_to_euler  # noqa: E402
 from floorhop.msgs import encode_laser_scan  # noqa: E402
+from tests.support.mavlink_peer import AutopilotPeer, companion_running  # noqa: E402
 
 OFFSET_S = 4321.125  # the peer's clock runs this far ahead of ours
 YAW0 = 0.3
 RUN_S = 3.0
-
-
-def peer_now_s() -> float:
-    return time.monotonic() + OFFSET_S
 
 
 def malformed_datagrams(good_frame: bytes) -> list[bytes]:
@@ -51,21 +47,17 @@ def malformed_datagrams(good_frame: bytes) -> list[bytes]:
 
 @pytest.fixture()
 def peer():
-    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1, dialect="common")
-    yield conn
-    conn.close()
+    with AutopilotPeer(OFFSET_S) as p:
+        yield p
 
 
 def test_companion_link_end_to_end(peer, tmp_path):
-    port = peer.port.getsockname()[1]
     cfg = CompanionConfig()
-    cfg.mavlink.url = f"udpout:127.0.0.1:{port}"
+    cfg.mavlink.url = peer.url
     cfg.mavlink.laser_stamp_clock = "companion"
     cfg.mavlink.timesync_hz = 20.0
     cfg.pipeline.odometry_min_rate_hz = 0.0  # every ODOMETRY is a scan's pose (no extrapolation)
     node = CompanionNode(cfg, out=tmp_path, use_zenoh=False)
-    worker = threading.Thread(target=node.run, args=(RUN_S + 2.0,), daemon=True)
-    worker.start()
 
     laser = Laser(LaserConfig(), Raycaster(load_building("lab")), np.random.default_rng(0))
     R = euler_to_rot(0.01, -0.01, YAW0)
@@ -75,46 +67,19 @@ def test_companion_link_end_to_end(peer, tmp_path):
 
     mid_beam_s = 540 * laser.time_increment_s
     expected_us: list[float] = []  # ODOMETRY stamps expected in the peer's clock (scan pose time)
-    got = {"hb": [], "odom": [], "obst": [], "intervals": {}, "timesync_answered": 0}
-    send_lock = threading.Lock()
-    done = threading.Event()
-
-    def send(msg):
-        with send_lock:
-            peer.mav.send(msg)
-
-    def receive():
-        # the autopilot side answers at once, from its own thread (a prompt, symmetric TIMESYNC)
-        while not done.is_set():
-            m = peer.recv_match(blocking=True, timeout=0.05)
-            if m is None:
-                continue
-            typ = m.get_type()
-            if typ == "TIMESYNC" and m.tc1 == 0:
-                send(M.MAVLink_timesync_message(int(peer_now_s() * 1e9), m.ts1))
-                got["timesync_answered"] += 1
-            elif typ == "HEARTBEAT":
-                got["hb"].append(m)
-            elif typ == "COMMAND_LONG" and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-                got["intervals"][int(m.param1)] = m.param2
-                send(M.MAVLink_command_ack_message(m.command, M.MAV_RESULT_ACCEPTED))
-            elif typ == "ODOMETRY":
-                got["odom"].append(m)
-            elif typ == "OBSTACLE_DISTANCE":
-                got["obst"].append(m)
-
-    rx = threading.Thread(target=receive, daemon=True)
-    rx.start()
+    send = peer.send
     garbage_sent = False
     odom_before_garbage = 0
-    t_start = time.monotonic()
-    next_stream = next_scan = t_start
-    try:
+    with (peer.answering(collect=["ODOMETRY", "OBSTACLE_DISTANCE"], ack_commands=[M.MAV_CMD_SET_MESSAGE_INTERVAL]),
+          companion_running(node, RUN_S + 2.0)):
+        odom_rx = peer.received_at("ODOMETRY")
+        t_start = time.monotonic()
+        next_stream = next_scan = t_start
         while time.monotonic() - t_start < RUN_S:
             now = time.monotonic()
-            if now >= next_stream and got["hb"]:  # the peer can write once it has heard us
+            if now >= next_stream and peer.heartbeats:  # the peer can write once it has heard us
                 next_stream += 0.01
-                tp = peer_now_s()
+                tp = peer.now_s()
                 send(M.MAVLink_attitude_message(int(tp * 1e3) & 0xFFFFFFFF, 0.01, -0.01, YAW0, 0.0, 0.0, 0.0))
                 send(M.MAVLink_highres_imu_message(int(tp * 1e6), 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0,
                                                    math.nan, math.nan, math.nan, math.nan, math.nan, math.nan,
@@ -125,8 +90,8 @@ def test_companion_link_end_to_end(peer, tmp_path):
                 scan.stamp_s = time.monotonic() - laser.beam_times_s(0.0)[-1]  # sweep just ended, our clock
                 expected_us.append((scan.stamp_s + OFFSET_S + mid_beam_s) * 1e6)
                 node.deliver(("laser", encode_laser_scan(scan)))
-            if not garbage_sent and len(got["odom"]) >= 20:
-                odom_before_garbage = len(got["odom"])
+            if not garbage_sent and len(odom_rx) >= 20:
+                odom_before_garbage = len(odom_rx)
                 good = M.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(M.MAVLink(None, 1, 1))
                 raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 for d in malformed_datagrams(good):
@@ -134,25 +99,19 @@ def test_companion_link_end_to_end(peer, tmp_path):
                 raw.close()
                 garbage_sent = True
             time.sleep(0.002)
-    finally:
-        node.stop()
-        worker.join(timeout=5.0)
-        node.close()
-        done.set()
-        rx.join(timeout=2.0)
 
     # HEARTBEAT: an onboard computer, compid 191, MAVLink 2
-    assert got["hb"], "no HEARTBEAT from the companion"
-    hb = got["hb"][0]
+    assert peer.heartbeats, "no HEARTBEAT from the companion"
+    hb = peer.heartbeats[0]
     assert hb.type == M.MAV_TYPE_ONBOARD_CONTROLLER and hb.autopilot == M.MAV_AUTOPILOT_INVALID
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER
     # the stream rates it asked for with MAV_CMD_SET_MESSAGE_INTERVAL
-    assert got["intervals"].get(M.MAVLINK_MSG_ID_ATTITUDE) == pytest.approx(1e4)
-    assert got["intervals"].get(M.MAVLINK_MSG_ID_HIGHRES_IMU) == pytest.approx(1e4)
-    assert M.MAVLINK_MSG_ID_SCALED_PRESSURE in got["intervals"]
-    assert got["timesync_answered"] >= 10
+    assert peer.intervals.get(M.MAVLINK_MSG_ID_ATTITUDE) == pytest.approx(1e4)
+    assert peer.intervals.get(M.MAVLINK_MSG_ID_HIGHRES_IMU) == pytest.approx(1e4)
+    assert M.MAVLINK_MSG_ID_SCALED_PRESSURE in peer.intervals
+    assert peer.timesync_answered >= 10
     # ODOMETRY: stamped in the PEER's clock, within a few ms of the scan's pose time
-    odom = got["odom"]
+    odom = peer.received("ODOMETRY")
     assert len(odom) >= 40
     exp = np.array(expected_us)
     for m in odom:
@@ -167,8 +126,9 @@ def test_companion_link_end_to_end(peer, tmp_path):
     cov = np.array(m.pose_covariance)
     assert len(cov) == 21 and np.all(np.isfinite(cov)) and np.all(cov[[0, 6, 11, 15, 18, 20]] > 0)
     # OBSTACLE_DISTANCE: 72 sectors of 5 deg, body frame, cm
-    assert len(got["obst"]) >= 10
-    o = got["obst"][-1]
+    obst = peer.received("OBSTACLE_DISTANCE")
+    assert len(obst) >= 10
+    o = obst[-1]
     assert len(o.distances) == 72 and o.increment == 5 and o.frame == M.MAV_FRAME_BODY_FRD
     assert o.distances[36] == 65535 and 100 < o.distances[0] < 500
     # malformed datagrams were counted and dropped, and the link kept working
@@ -200,13 +160,12 @@ def test_lockstep_acks_quote_the_last_mavlink_frame(peer):
     acks = bus.queue_subscriber("lockstep/ack")
     odo = bus.queue_subscriber("companion/odometry")
     cfg = CompanionConfig()
-    cfg.mavlink.url = f"udpout:127.0.0.1:{peer.port.getsockname()[1]}"
+    cfg.mavlink.url = peer.url
     cfg.zenoh.connect = [endpoint]
     cfg.zenoh.vehicle = "locktest"
     cfg.lockstep.enabled = True
     node = CompanionNode(cfg, use_zenoh=True)
-    worker = threading.Thread(target=node.run, args=(60.0,), daemon=True)
-    worker.start()
+    conn = peer.conn
     laser = Laser(LaserConfig(), Raycaster(load_building("lab")), np.random.default_rng(1))
     R = euler_to_rot(0.0, 0.0, YAW0)
 
@@ -216,15 +175,15 @@ def test_lockstep_acks_quote_the_last_mavlink_frame(peer):
     last_seq = None
     checked = 0
     t_att = 0.0
-    try:
+    with contextlib.closing(bus), companion_running(node, 60.0):
         assert laser_pub.wait_for_subscribers(20.0), "the companion did not subscribe to sensor/laser"
         for k in range(30):
             t0 = 1.0 + 0.025 * k  # simulated time of the frame
             # the autopilot's streams up to the end of the sweep (once it knows where we are)
-            if peer.mav.seq or peer.recv_match(blocking=False) is not None or last_seq is not None:
+            if conn.mav.seq or conn.recv_match(blocking=False) is not None or last_seq is not None:
                 while t_att <= t0 + 0.02:
-                    peer.mav.send(M.MAVLink_attitude_message(int(round(t_att * 1e3)), 0.0, 0.0, YAW0, 0.0, 0.0, 0.0))
-                    peer.mav.send(M.MAVLink_highres_imu_message(int(round(t_att * 1e6)), 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0,
+                    conn.mav.send(M.MAVLink_attitude_message(int(round(t_att * 1e3)), 0.0, 0.0, YAW0, 0.0, 0.0, 0.0))
+                    conn.mav.send(M.MAVLink_highres_imu_message(int(round(t_att * 1e6)), 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0,
                                                                 0, 0, 0, 0, 0, 0, 0, 0x3F, 0))
                     t_att += 0.01
             scan = laser.scan(t0, pose_at)
@@ -244,7 +203,7 @@ def test_lockstep_acks_quote_the_last_mavlink_frame(peer):
             odometry_seen = False
             deadline = time.monotonic() + 1.0
             while time.monotonic() < deadline and last_seq != ack["mavlink_seq"]:
-                m = peer.recv_match(blocking=True, timeout=0.05)
+                m = conn.recv_match(blocking=True, timeout=0.05)
                 if m is None:
                     continue
                 if m.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER:
@@ -258,8 +217,3 @@ def test_lockstep_acks_quote_the_last_mavlink_frame(peer):
         od = [decode_odometry(s.payload) for s in odo.drain()]
         assert od and od[-1].frame_id == "map_ned" and od[-1].child_frame_id == "base_link_frd"
         assert abs(od[-1].position[0]) < 0.01 and abs(od[-1].position[1]) < 0.01
-    finally:
-        node.stop()
-        worker.join(timeout=5.0)
-        node.close()
-        bus.close()

@@ -16,9 +16,9 @@ GIVEN an autopilot that refuses THEN the refusal is logged and recorded, and not
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
-import threading
 import time
 
 import numpy as np
@@ -39,10 +39,10 @@ from autopilot_sim.world.raycast import Raycaster  # noqa: E402
 from companion.app import CompanionNode  # noqa: E402
 from companion.config import CompanionConfig  # noqa: E402
 from floorhop.geometry import euler_to_rot  # noqa: E402
+from floorhop.jsonl_file import read_jsonl  # noqa: E402
 from floorhop.msgs import encode_laser_scan  # noqa: E402
-from tests.sitl.companion_harness import read_jsonl  # noqa: E402
 from tests.support.fake_autopilot import ACCEPTED, DENIED, IN_AIR, MODE_LOITER, FakeAutopilot  # noqa: E402
-from tests.support.mavlink_peer import MavPeer  # noqa: E402
+from tests.support.mavlink_peer import MavPeer, companion_running  # noqa: E402
 
 ORIGIN_ALT_M = 22.0
 DT_S = 0.005
@@ -97,14 +97,12 @@ def fly(tmp_path, api: HoverAutopilot, faults: list[LaserFault], run_s: float):
     cfg.altitude.max_baro_gap_s = 0.5
     cfg.slam.enabled = False
     node = CompanionNode(cfg, out=tmp_path, use_zenoh=False)
-    worker = threading.Thread(target=node.run, args=(run_s + 30.0,), daemon=True)
-    worker.start()
     laser = Laser(LaserConfig(faults=faults), Raycaster(load_building("lab")), np.random.default_rng(3))
     R = euler_to_rot(0.0, 0.0, 0.0)
     sweep_s = float(laser.beam_times_s(0.0)[-1])
     t_s, next_scan, trace = 0.0, 1.0, []
-    wall0 = time.monotonic()
-    try:
+    with contextlib.closing(server), contextlib.closing(gcs), companion_running(node, run_s + 30.0):
+        wall0 = time.monotonic()
         while t_s < run_s:
             t_s += DT_S
             server.service(t_s)
@@ -118,13 +116,7 @@ def fly(tmp_path, api: HoverAutopilot, faults: list[LaserFault], run_s: float):
             lag = (wall0 + t_s) - time.monotonic()  # simulated time no faster than the wall clock
             if lag > 0:
                 time.sleep(lag)
-    finally:
-        node.stop()
-        worker.join(timeout=10.0)
-        node.close()
-        server.close()
-        gcs.close()
-    events = [e for e in read_jsonl(tmp_path / "events.jsonl") if e.get("event") == "lower_altitude"]
+    events = [e for e in read_jsonl(tmp_path / "events.jsonl").records if e.get("event") == "lower_altitude"]
     return node, gcs, events, np.array(trace)
 
 

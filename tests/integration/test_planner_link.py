@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import threading
 import time
 
 import numpy as np
@@ -24,20 +23,16 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from companion.app import CompanionNode  # noqa: E402
 from companion.config import CompanionConfig  # noqa: E402
 from companion.link.planner_io import waypoints_from_message, waypoints_message  # noqa: E402
 from companion.planning.map_cspace import build_cspace, snapshot_layers  # noqa: E402
+from tests.support.mavlink_peer import AutopilotPeer, companion_running  # noqa: E402
 
 OFFSET_S = 777.25
 RES = 0.05
-
-
-def peer_now_s() -> float:
-    return time.monotonic() + OFFSET_S
 
 
 def draw_wall_with_door(grid) -> None:
@@ -55,63 +50,33 @@ def draw_wall_with_door(grid) -> None:
 
 @pytest.fixture()
 def peer():
-    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1, dialect="common")
-    yield conn
-    conn.close()
+    with AutopilotPeer(OFFSET_S) as p:
+        yield p
 
 
 def test_planner_answers_over_udp_lead_the_vehicle_through_the_door(peer, tmp_path):
-    port = peer.port.getsockname()[1]
     cfg = CompanionConfig()
-    cfg.mavlink.url = f"udpout:127.0.0.1:{port}"
+    cfg.mavlink.url = peer.url
     cfg.mavlink.timesync_hz = 20.0
     cfg.planning.server.trajectory.max_speed_m_s = 2.0  # a shorter test
     cfg.planning.server.trajectory.max_accel_m_s2 = 2.0
     node = CompanionNode(cfg, out=tmp_path, use_zenoh=False)
     draw_wall_with_door(node.slam.map.layers[0].grid)
     cs = build_cspace(snapshot_layers(node.slam.map))
-    worker = threading.Thread(target=node.run, args=(60.0,), daemon=True)
-    worker.start()
-
-    lock = threading.Lock()
-    got = {"hb": 0, "answers": [], "timesync": 0}
-    done = threading.Event()
-
-    def send(msg):
-        with lock:
-            peer.mav.send(msg)
-
-    def receive():
-        while not done.is_set():
-            m = peer.recv_match(blocking=True, timeout=0.05)
-            if m is None:
-                continue
-            typ = m.get_type()
-            if typ == "TIMESYNC" and m.tc1 == 0:
-                send(M.MAVLink_timesync_message(int(peer_now_s() * 1e9), m.ts1))
-                got["timesync"] += 1
-            elif typ == "HEARTBEAT":
-                got["hb"] += 1
-            elif typ == "COMMAND_LONG":
-                send(M.MAVLink_command_ack_message(m.command, M.MAV_RESULT_ACCEPTED))
-            elif typ == "TRAJECTORY_REPRESENTATION_WAYPOINTS":
-                with lock:
-                    got["answers"].append((peer_now_s(), m))
-
-    rx = threading.Thread(target=receive, daemon=True)
-    rx.start()
+    send = peer.send
     start, target = np.array([2.0, 2.0, -1.2]), np.array([9.0, 2.0, -1.2])
     pos = start.copy()
     visited = [pos.copy()]
     requests = 0
-    try:
+    with peer.answering(collect=["TRAJECTORY_REPRESENTATION_WAYPOINTS"]), companion_running(node, 60.0):
+        got = peer.received_at("TRAJECTORY_REPRESENTATION_WAYPOINTS")  # (t_rx in the peer's clock, answer)
         t_end = time.monotonic() + 60.0
-        while not got["hb"] or got["timesync"] < 5:  # the peer writes once it has heard us; clocks mapped
+        while not peer.heartbeats or peer.timesync_answered < 5:  # the peer writes once it has heard us; clocks mapped
             assert time.monotonic() < t_end, "no HEARTBEAT/TIMESYNC from the companion"
             time.sleep(0.01)
         sent_at = time.monotonic()
         while np.linalg.norm(pos - target) > 0.05 and time.monotonic() < t_end:
-            tp = peer_now_s()
+            tp = peer.now_s()
             send(M.MAVLink_attitude_message(int(tp * 1e3) & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
             send(M.MAVLink_highres_imu_message(int(tp * 1e6), 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, math.nan, math.nan,
                                                math.nan, math.nan, math.nan, math.nan, math.nan, 0x3F, 0))
@@ -120,28 +85,22 @@ def test_planner_answers_over_udp_lead_the_vehicle_through_the_door(peer, tmp_pa
             block = np.full((5, 11), np.nan)
             block[0, 0:3], block[0, 3:6], block[0, 9] = desired, 0.0, 0.0
             block[1, 0:3], block[1, 9] = target, 0.0
-            n_before = len(got["answers"])
+            n_before = len(got)
             send(waypoints_message(block, int(tp * 1e6), [65535, 16, 65535, 65535, 65535]))
             requests += 1
-            while len(got["answers"]) == n_before and time.monotonic() - sent_at < 60.0:
+            while len(got) == n_before and time.monotonic() - sent_at < 60.0:
                 time.sleep(0.002)
-            assert len(got["answers"]) > n_before, f"request {requests} not answered"
-            ans = waypoints_from_message(got["answers"][-1][1])
+            assert len(got) > n_before, f"request {requests} not answered"
+            ans = waypoints_from_message(got[-1][1])
             pos = pos + 0.6 * (ans[0, 0:3] - pos)  # the vehicle follows point 0
             visited.append(pos.copy())
             time.sleep(0.2)  # 5 Hz
-    finally:
-        node.stop()
-        worker.join(timeout=10.0)
-        node.close()
-        done.set()
-        rx.join(timeout=2.0)
 
-    answers = [m for _, m in got["answers"]]
+    answers = [m for _, m in got]
     assert len(answers) == requests and requests > 10
     assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == M.MAV_COMP_ID_ONBOARD_COMPUTER for m in answers)
     # time_usec in the peer's clock (TIMESYNC), not ours (which is OFFSET_S behind)
-    for t_rx, m in got["answers"]:
+    for t_rx, m in got:
         assert abs(m.time_usec * 1e-6 - t_rx) < 0.5
     assert all(m.valid_points == 1 and all(math.isfinite(v) for v in (m.pos_x[0], m.pos_y[0], m.pos_z[0])) for m in answers)
     assert np.linalg.norm(pos - target) <= 0.05

@@ -45,6 +45,8 @@ from typing import Callable
 
 import numpy as np
 
+from floorhop.jsonl_file import read_jsonl as _read_jsonl
+
 REPO = Path(__file__).resolve().parents[2]
 
 # Shen, Michael, Kumar, ICRA 2011, Sect. IV-B
@@ -602,16 +604,8 @@ def read_csv(path: Path) -> np.ndarray:
 
 
 def read_jsonl(path: Path) -> list[dict]:
-    p = Path(path)
-    if not p.exists():
-        return []
-    out = []
-    for ln in p.read_text().splitlines():
-        try:
-            out.append(json.loads(ln))
-        except ValueError:
-            continue
-    return out
+    """The JSON objects of a recording (none if it is missing; a torn last line skipped)."""
+    return _read_jsonl(path, missing_ok=True).records
 
 
 def truth_yaw_rad(truth: np.ndarray) -> np.ndarray:

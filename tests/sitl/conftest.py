@@ -20,7 +20,6 @@ time at ``--speed 1``.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import random
@@ -38,6 +37,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 
 from autopilot_sim.firmware.autopilot import CONTROL_PERIOD_S  # noqa: E402,F401 - the commander's period (100 Hz)
+from floorhop.jsonl_file import read_jsonl  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 LAB_START = ["start.north_m=4", "start.east_m=2.5"]
@@ -118,9 +118,7 @@ def read_truth(path: Path) -> np.ndarray:
 
 def read_events(path: Path) -> list[dict]:
     """``events.jsonl`` as a list of dicts (collisions, lockstep timeouts)."""
-    if not path.exists():
-        return []
-    return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+    return read_jsonl(path, missing_ok=True).records
 
 
 class SimProcess:

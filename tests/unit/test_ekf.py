@@ -296,8 +296,10 @@ def test_bad_vision_samples_are_refused_and_counted():
     assert not ekf.fuse_vision(VisionSample(t, np.array([np.nan, 0.0, 0.0]), q))
     assert not ekf.fuse_vision(VisionSample(t, np.zeros(3), np.zeros(4)))
     assert not ekf.fuse_vision(VisionSample(t, np.zeros(2), q))
-    assert not ekf.fuse_vision(VisionSample(t, np.zeros(3), q, position_var_m2=np.array([-1.0, 0.0, 0.0])))
-    assert ekf.counters.ev_invalid == 4
+    assert ekf.counters.ev_invalid == 3
+    # a negative variance is not a reason to refuse the pose: it is bounded up to EKF2_EVP_NOISE
+    assert ekf.fuse_vision(VisionSample(t, np.zeros(3), q, position_var_m2=np.array([-1.0, 0.0, 0.0])))
+    assert ekf.counters.ev_invalid == 3
     assert not ekf.fuse_vision(VisionSample(t - 1.0, np.zeros(3), q))  # older than horizon + late tolerance
     assert not ekf.fuse_vision(VisionSample(t + 5.0, np.zeros(3), q))  # from the future
     assert ekf.counters.ev_stale == 2

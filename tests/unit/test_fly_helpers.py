@@ -172,11 +172,16 @@ def lab_building():
     return load_building("lab")  # bounds north -0.2..8.2, east -0.2..6.2, elevation -0.3..3.3
 
 
-def test_a_collision_abandons_the_flight_only_if_the_vehicle_stays_armed(monkeypatch, lab_building):
-    now = [100.0]
+def supervised(monkeypatch, building, t_start: float):
+    """A FlightSupervisor over a FakeWatch on a wall clock the test sets (``now[0]``, from ``t_start``)."""
+    now = [t_start]
     monkeypatch.setattr(processes.time, "monotonic", lambda: now[0])
     w, result = FakeWatch(), {"events": []}
-    sup = FlightSupervisor(w, lab_building, result, t_start=100.0)
+    return now, w, result, FlightSupervisor(w, building, result, t_start=t_start)
+
+
+def test_a_collision_abandons_the_flight_only_if_the_vehicle_stays_armed(monkeypatch, lab_building):
+    now, w, result, sup = supervised(monkeypatch, lab_building, 100.0)
     assert sup.abandon_reason(True, 600.0) == ""
     w.events = [{"t_s": 12.5, "event": "collision", "kind": "wall", "detail": "wall 0.3 m away"}, {"event": "lockstep_timeout"}]
     now[0] = 101.0
@@ -191,10 +196,7 @@ def test_a_collision_abandons_the_flight_only_if_the_vehicle_stays_armed(monkeyp
 
 
 def test_a_mission_that_flies_on_after_a_collision_is_not_abandoned(monkeypatch, lab_building):
-    now = [0.0]
-    monkeypatch.setattr(processes.time, "monotonic", lambda: now[0])
-    w = FakeWatch()
-    sup = FlightSupervisor(w, lab_building, {"events": []}, t_start=0.0)
+    now, w, _, sup = supervised(monkeypatch, lab_building, 0.0)
     assert sup.abandon_reason(True, 600.0, 2) == ""
     w.events = [{"t_s": 5.0, "event": "collision", "kind": "wall"}]
     assert sup.abandon_reason(True, 600.0, 2) == ""
@@ -207,10 +209,7 @@ def test_a_mission_that_flies_on_after_a_collision_is_not_abandoned(monkeypatch,
 
 
 def test_a_fly_away_and_the_timeout_abandon_the_flight(monkeypatch, lab_building):
-    now = [0.0]
-    monkeypatch.setattr(processes.time, "monotonic", lambda: now[0])
-    w = FakeWatch()
-    sup = FlightSupervisor(w, lab_building, {"events": []}, t_start=0.0)
+    now, w, _, sup = supervised(monkeypatch, lab_building, 0.0)
     w.truth = (30.0, (8.2 + OUTSIDE_MARGIN_M - 0.1, 3.0, -1.2))  # inside the margin
     assert sup.abandon_reason(True, 600.0) == ""
     w.truth = (31.0, (8.2 + OUTSIDE_MARGIN_M + 0.1, 3.0, -1.2))

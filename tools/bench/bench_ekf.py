@@ -9,6 +9,8 @@ the same run on the same numbers:
 - one vision fusion (gates, x/y/z position + yaw in one batch, injection, conditioning), ours
   (``ekf_core.gated_update``: P H^T computed once and reused, P - K (P H^T)^T) vs ``dense-joseph``:
   the same fusion with ``ekf_core.joseph_update`` (textbook: H P H^T, P H^T inv(S), Joseph form);
+  the same with the vision velocity (its variances from the sample); the vision input
+  (``Ekf.fuse_vision``: checks, the EKF2_EV_NOISE_MD variance bounds, queueing);
 - output re-propagation after a fusion (12 buffered samples);
 - the whole filter per second of simulated flight (400 Hz IMU, 30 Hz vision, 50 Hz baro and mag,
   ``update`` after every IMU sample), ours vs the same stream predicted at every raw IMU sample
@@ -137,23 +139,39 @@ def main(argv: list[str] | None = None) -> None:
     # 3. one vision fusion (position x/y/z + yaw)
     e3 = copy.deepcopy(ekf)
     xq = e3._x.q
-    data = ([e3._x.p[0] + 0.003, e3._x.p[1] - 0.002, e3._x.p[2] + 0.001], xq, [1e-4] * 3, [float("nan")] * 3,
-            float("nan"), e3._ev_counter)
-    m = _Meas(e3._t_delayed, e3._t_imu, data)
+    # payload as fuse_vision queues it: position, q, position variances, velocity, velocity
+    # variances, yaw variance (all already bounded as EKF2_EV_NOISE_MD says), reset_counter
+    pm = [e3._x.p[0] + 0.003, e3._x.p[1] - 0.002, e3._x.p[2] + 0.001]
+    nan3 = [float("nan")] * 3
+    m = _Meas(e3._t_delayed, e3._t_imu, (pm, xq, [1e-4] * 3, nan3, [0.01] * 3, 0.0025, e3._ev_counter))
+    vel = [e3._x.v[0] + 0.01, e3._x.v[1], e3._x.v[2]]
+    m_vel = _Meas(e3._t_delayed, e3._t_imu, (pm, xq, [1e-4] * 3, vel, [0.04, 0.01, 0.01], 0.0025, e3._ev_counter))
     P_saved = e3._P.copy()
 
-    def ours_fuse():
-        e3._P = P_saved.copy()
-        e3._fuse_ev(m)
-        e3._condition()
+    def fuse(meas):
+        def run():
+            e3._P = P_saved.copy()
+            e3._fuse_ev(meas)
+            e3._condition()
+        return run
 
-    t_ours = median_us(ours_fuse, args.n)
+    t_ours = median_us(fuse(m), args.n)
     ekf_mod.gated_update = joseph_update  # the same fusion with the textbook dense update
     try:
-        t_base = median_us(ours_fuse, args.n)
+        t_base = median_us(fuse(m), args.n)
     finally:
         ekf_mod.gated_update = gated_update
     rows.append(("vision fusion (gate, x/y/z + yaw, inject)", t_ours, ("dense-joseph", t_base)))
+    extra = [("vision fusion with velocity (x/y/z + yaw + v)", median_us(fuse(m_vel), args.n), None)]
+    s_in = VisionSample(e3._t_delayed, np.array(pm), np.array(xq), velocity_ned_m_s=np.array(vel),
+                        position_var_m2=np.full(3, 1e-4), velocity_var_m2_s2=np.array([0.04, 0.01, 0.01]),
+                        yaw_var_rad2=1e-4)
+    e6 = copy.deepcopy(ekf)
+
+    def queue_one():
+        e6.fuse_vision(s_in)
+        e6._bufs.pop("ev", float("inf"))
+    extra.append(("vision input (checks, EV_NOISE_MD bounds, queue)", median_us(queue_one, args.n), None))
     H = np.zeros((4, 16))
     H[0, 6] = H[1, 7] = H[2, 8] = 1.0
     H[3, 0:3] = yaw_jacobian(xq)
@@ -162,6 +180,7 @@ def main(argv: list[str] | None = None) -> None:
     t_ours = median_us(lambda: gated_update(*args_u), args.n)
     t_base = median_us(lambda: joseph_update(*args_u), args.n)
     rows.append(("  of which the 4-row update alone", t_ours, ("dense-joseph", t_base)))
+    rows += extra
 
     # 4. output re-propagation
     e4 = copy.deepcopy(ekf)
