@@ -20,6 +20,7 @@ from companion.estimation.icp import IcpConfig
 from companion.estimation.laser_odometry import LaserOdometryConfig
 from companion.estimation.pose_ekf import PoseEkfConfig
 from companion.slam.online_slam import SlamConfig
+from companion.slam.passage_map import PassageConfig
 from companion.planning.planning_config import PlanningConfig
 from floorhop.config import Section, param
 from floorhop.laser_head import LaserHead
@@ -131,4 +132,5 @@ class CompanionConfig(Section):
     zenoh: ZenohConfig = Field(default_factory=ZenohConfig, description="Zenoh bus")
     lockstep: LockstepConfig = Field(default_factory=LockstepConfig, description="simulator lockstep")
     slam: SlamConfig = Field(default_factory=SlamConfig, description="online SLAM: map per floor, corrections into EKF 1")
+    passages: PassageConfig = Field(default_factory=PassageConfig, description="passages between floors (slab holes) learnt from the mirror beams and the track, for planning across floors")
     planning: PlanningConfig = Field(default_factory=PlanningConfig, description="path planning on the map: AUTO.MISSION planner answers, offboard go-to goals")

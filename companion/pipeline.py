@@ -44,6 +44,7 @@ from companion.estimation.laser_odometry import LaserOdometry, OdometryStep
 from companion.estimation.pose_ekf import PoseEkf, PoseEstimate
 from companion.sources import ImageSample, ImuSample, OdometrySample, ScanSample
 from companion.sources.samples import AttitudeSample, BaroSample, LocalPositionSample, SweptScanSample
+from companion.slam.passage_map import passage_map_of
 from floorhop.geometry import wrap_angle
 
 log = logging.getLogger(__name__)
@@ -509,6 +510,11 @@ class Pipeline:
             if n_corr:
                 with self._timed("ekf"):
                     est = self._estimate(t_p, from_scan=True)
+        passages = passage_map_of(self.slam, self.cfg.passages) if self.slam is not None and self.altitude.initialised else None
+        if passages is not None:  # slab holes from the mirror beams and the track (companion/slam/passage_map.py)
+            with self._timed("slam"):
+                passages.update_scan(self.head, s.ranges_m, roll, pitch, est.pose_xy_psi, float(self.altitude.x[0]),
+                                     self.slam.map.layers, self.cfg.laser.range_min_m, self.cfg.laser.range_max_m)
         self._emit(est, True, out)
         if pc.obstacle_rate_hz > 0 and t_p - self._t_last_obstacle >= 1.0 / pc.obstacle_rate_hz - 1e-4:
             with self._timed("obstacles"):

@@ -14,8 +14,10 @@ quantiles by a uniform 16-bit index), clipped to 0-255; ``background`` where not
 ``exposure_sigma``, correlation time ``exposure_time_constant_s``) stepped at each frame's time.
 The per-pixel ray directions are computed once; a frame is one matrix product, one cast of all
 pixel rays from the camera centre (``caster.cast_from`` when the caster has it, the one-origin fast
-path of ``autopilot_sim.world.raycast.Raycaster``, else ``caster.cast``), one texture lookup and a
-few array operations. The same generator seed gives the same frames.
+path of ``autopilot_sim.world.raycast.Raycaster``, called directly on the caster's scene for a
+``Raycaster`` and a rotation matrix; else ``caster.cast``), one texture lookup and a few array
+operations. The same generator seed gives the same frames. Making a camera warms the
+process's allocator once (:func:`warm_allocator`), so that frames reuse heap memory.
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ from scipy.special import ndtri
 
 from autopilot_sim.sensors.config import CameraConfig
 from autopilot_sim.sensors.laser import RayCaster
+from autopilot_sim.world.camera_cast import cast_one_origin
+from autopilot_sim.world.cast_scene import CastScene
+from autopilot_sim.world.ray_hits import Rays
 from floorhop.geometry import euler_to_rot
 
 log = logging.getLogger(__name__)
@@ -38,7 +43,21 @@ TextureFn = Callable[[np.ndarray, np.ndarray, np.ndarray, int], np.ndarray]
 
 # optical frame axes expressed in the body frame FRD (columns: x right, y down, z forward)
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+_NED_TO_XYE = np.array([[1.0], [1.0], [-1.0]])  # row factors: NED (x, y, z) -> plan x, y, elevation
 NOISE_LEVELS = 1 << 16  # quantiles of the read-noise table (drawn with uint16)
+# one allocation of this size, freed at once, when a camera is made (glibc adapts its thresholds
+# to freed blocks up to 32 MB)
+WARM_BYTES = (32 << 20) - (64 << 10)
+
+
+def warm_allocator(nbytes: int = WARM_BYTES) -> None:
+    """Allocate ``nbytes`` (untouched) and free them: with glibc's malloc, freeing a block that
+    large raises its dynamic mmap and trim thresholds, so that the frame's arrays (0.1-1 MB each,
+    a few tens of MB in all) are then carved from a heap that is kept between frames instead of
+    fresh pages faulted in and handed back every frame (measured: a frame's cast 13.9 -> 8.3 ms
+    CPU on a loaded 2-core machine). Process-wide, once; no effect on any result, and a no-op
+    with other allocators."""
+    np.empty(int(nbytes), dtype=np.uint8)
 
 
 @dataclass(frozen=True)
@@ -84,6 +103,9 @@ class Camera:
         self.cfg = cfg
         self.caster = caster
         self._cast = getattr(caster, "cast_from", None) or caster.cast  # rays share the camera centre
+        # a Raycaster's scene: its one-origin path is called directly (the same hits as cast_from)
+        scene = getattr(caster, "scene", None) if hasattr(caster, "cast_from") else None
+        self._scene = scene if isinstance(scene, CastScene) else None
         self.texture_fn = texture_fn
         if texture_seed is None:
             texture_seed = getattr(getattr(caster, "building", None), "seed", 0)
@@ -112,6 +134,7 @@ class Camera:
         self._noise_dn = (cfg.noise_sigma_dn * ndtri(q)).astype(np.float32)
         self.log_gain = cfg.exposure_sigma * float(rng.standard_normal())  # start in the stationary law
         self._t_last: float | None = None
+        warm_allocator()
 
     def _step_exposure(self, t_s: float) -> float:
         if self._t_last is not None:
@@ -133,8 +156,16 @@ class Camera:
         # (3, 3) @ (3, N), both C-contiguous: its transpose is an (N, 3) view whose columns are
         # contiguous (a transposed view as the right operand of a product is handed to
         # multithreaded OpenBLAS, measured 6x-500x slower here on a loaded 2-core machine)
-        dirs_ned = (np.ascontiguousarray(R) @ self._rays_cast).T
-        hits = self._cast(p + R @ self.offset_frd_m, dirs_ned, cfg.max_range_m)
+        o = p + R @ self.offset_frd_m
+        if self._scene is not None and np.abs(R.T @ R - np.eye(3)).max() <= 1e-13 and np.all(np.isfinite(o)):
+            # a rotation: the rays stay unit vectors (what cast_from would check and find), so they
+            # go to the one-origin path as they are, the elevation row negated in the product
+            d = (_NED_TO_XYE * R) @ self._rays_cast
+            rays = Rays(float(o[0]), float(o[1]), -float(o[2]), d[0], d[1], d[2])
+            hits = cast_one_origin(self._scene, rays, float(cfg.max_range_m))
+        else:
+            dirs_ned = (np.ascontiguousarray(R) @ self._rays_cast).T
+            hits = self._cast(o, dirs_ned, cfg.max_range_m)
         tex = np.asarray(self.texture_fn(hits.texture, hits.u_m, hits.v_m, self.texture_seed), dtype=np.float32)
         # no mask passes: where nothing is hit (surface 0) the range is inf and the shade 0, so the
         # shaded term is 0 / inf = 0 and the background comes from its own table

@@ -21,12 +21,14 @@ from autopilot_sim.world.raycast_kernels import T_PANEL
 N_BINS = 1024  # azimuth bins over the full turn (0.35-0.7 deg: one or two columns of a 376-px, 90-deg camera)
 _WEDGE_TOL = 4e-6  # wedges are widened by this (relative): rounding (float32 bins) cannot lose a crossing
 _KEY_TOL = 1e-9  # slope runs are widened by this (in units of the vertical direction component)
+KEY_QUANTUM = 2.0**-19  # the rays' sort keys hold their vertical component rounded down to this
 _BIN_X, _BIN_Y = pseudo_angle_direction(np.arange(N_BINS + 1) * (4.0 / N_BINS))
 
 
 def candidates(prims: dict, key, s_lo, s_hi, r_hi):
     """Candidate pairs of the primitives ``prims`` (from ``prepare_primitives`` with ``N_BINS``
-    bins), for rays sorted by ``key`` (bin * 4 + vertical component + 1), in bins with slopes
+    bins), for rays sorted by ``key`` (bin * 4 + vertical component + 1, the vertical component
+    rounded down to a multiple of ``KEY_QUANTUM``), in bins with slopes
     ``s_lo..s_hi`` and farthest plan reach ``r_hi`` (negative: no rays). Sorted by bin and
     distance bound: (type, position in the type's list, distance bound, first ray, end ray of the
     run that can meet it) and the first pair of every bin (``N_BINS + 1`` offsets); None if none."""
@@ -68,7 +70,9 @@ def candidates(prims: dict, key, s_lo, s_hi, r_hi):
         cols["bin"].append(bb)
         cols["d0"].append(d0[sel])
         base = bb * 4.0 + 1.0  # slope -> vertical component of the unit direction
-        cols["r0"].append(np.searchsorted(key, base + lo / np.sqrt(1.0 + lo * lo) - _KEY_TOL, side="left"))
+        # (a ray's key is its vertical component rounded down: the run starts a quantum lower)
+        lo_key = base + lo / np.sqrt(1.0 + lo * lo) - KEY_QUANTUM - _KEY_TOL
+        cols["r0"].append(np.searchsorted(key, lo_key, side="left"))
         cols["r1"].append(np.searchsorted(key, base + hi / np.sqrt(1.0 + hi * hi) + _KEY_TOL, side="right"))
     if not cols["typ"]:
         return None

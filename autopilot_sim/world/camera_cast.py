@@ -12,11 +12,15 @@ distance within the wedge (:mod:`.camera_candidates`). A candidate at plan dista
 with relative elevations ``zl..zh`` can only be met by rays whose slope lies in
 ``[min(zl/d0, zl/d1), max(zh/d0, zh/d1)]``: with the rays sorted, one run of the bin's rays.
 
-The large horizontal surfaces are intersected first (planes in elevation order, raster
+The candidates are found first, for rays that may reach the range. In a bin whose nearest
+candidate is a wall panel spanning the bin's wedge that nothing can come in front of (the 2-D
+structure of the building), the rays whose slopes certainly meet it take it at once, with no
+test and no slab intersection (:mod:`.camera_paint`; most of a frame's wall pixels). The large
+horizontal surfaces are intersected next, for the other rays (planes in elevation order, raster
 point-in-region test). Then, rank by rank, each bin's next candidate is tested with the exact
-kernels of :mod:`.raycast_kernels` against its run of rays; a bin leaves when its next candidate
-is beyond the farthest best hit of its rays (a ray looking at a plain wall tests one candidate,
-one looking at the floor in front of it none).
+kernels of :mod:`.raycast_kernels` against its run of the remaining rays; a bin leaves when its
+next candidate is beyond the farthest best hit of its rays (a ray looking at the floor in front
+of a wall tests no candidate).
 
 Both stages run in float32 on the sorted rays (half the memory traffic of float64); the ray
 parameter of the hit each ray ends with is then recomputed in float64 from the same formula as
@@ -29,7 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot_sim.world.camera_candidates import N_BINS, candidates
+from autopilot_sim.world.camera_candidates import KEY_QUANTUM, N_BINS, candidates
+from autopilot_sim.world.camera_paint import clip_runs, painted_rays, plan_paint, test_sides
 from autopilot_sim.world.cast_scene import CastScene
 from autopilot_sim.world.cluster_cast import cast_cluster
 from autopilot_sim.world.culling import prepare_primitives
@@ -42,9 +47,12 @@ _F = np.float32
 _WIDEN, _WIDEN_M = 1.0 + 1e-6, 1e-6  # float32 reaches are widened by this (relative, m)
 
 
-def cast_one_origin(scene: CastScene, R: Rays, max_range_m: float) -> RayHits:
+def cast_one_origin(scene: CastScene, R: Rays, max_range_m: float, paint: bool = True,
+                    stats: dict | None = None) -> RayHits:
     """First hits of rays ``R`` (one origin, given as floats; float64 unit directions) within
-    ``max_range_m``."""
+    ``max_range_m``. ``paint``: resolve the first walls of the bins without candidate tests
+    (:mod:`.camera_paint`; False: every ray through the candidate tests, the same hits);
+    ``stats``: when given, ``stats["painted"]`` is set to the number of rays so resolved."""
     n = len(R.dx)
     typ = np.zeros(n, dtype=np.int8)
     ids = np.zeros(n, dtype=np.int32)
@@ -54,7 +62,9 @@ def cast_one_origin(scene: CastScene, R: Rays, max_range_m: float) -> RayHits:
     vertical = ()
     if not -lim < float(R.de.min()) <= float(R.de.max()) < lim:
         vertical = np.flatnonzero(~(np.abs(R.de) < lim))
-    _cast_sorted(scene, R, max_range_m, vertical if len(vertical) else None, typ, ids)
+    painted = _cast_sorted(scene, R, max_range_m, vertical if len(vertical) else None, typ, ids, paint)
+    if stats is not None:
+        stats["painted"] = painted
     hits = _exact_hits(scene, R, typ, ids, max_range_m)
     if len(vertical):  # no azimuth (or almost): the general caster
         sub = Rays(R.ox, R.oy, R.oe, R.dx[vertical], R.dy[vertical], R.de[vertical])
@@ -68,59 +78,86 @@ def cast_one_origin(scene: CastScene, R: Rays, max_range_m: float) -> RayHits:
     return hits
 
 
-def _cast_sorted(scene: CastScene, R: Rays, max_range_m: float, vertical, typ, ids) -> None:
+def _cast_sorted(scene: CastScene, R: Rays, max_range_m: float, vertical, typ, ids, paint: bool = True) -> int:
     """Nearest primitive (type ``typ``, id ``ids``) of every non-vertical ray, in float32 on the
-    rays sorted by bin and slope (see module docstring)."""
+    rays sorted by bin and slope (see module docstring); returns the number of painted rays."""
     n = len(R.dx)
     dx, dy, de = R.dx.astype(_F), R.dy.astype(_F), R.de.astype(_F)
     # bins from float32 directions: a ray put in a neighbouring bin by rounding (1e-7 of a turn)
     # still meets its candidates, the wedges being widened by more than that
-    b = np.minimum((pseudo_angle(dx, dy) * _F(N_BINS / 4.0)).astype(np.int64), N_BINS - 1)
+    b = np.minimum((pseudo_angle(dx, dy) * _F(N_BINS / 4.0)).astype(np.uint32), N_BINS - 1)
     if vertical is not None:
         b[vertical] = N_BINS  # a bin of their own, after all the others
-    key = b * 4.0
-    key += R.de
-    key += 1.0  # the vertical component in [-1, 1] grows with the slope
-    perm = np.argsort(key, kind="stable")  # adaptive: a camera frame comes in long sorted runs
-    key = key[perm]
+    # sort key bin * 4 + vertical component + 1 (which grows with the slope), the vertical
+    # component rounded down to KEY_QUANTUM: as uint32 (bin << 21 | quantum count), which sorts
+    # twice as fast as float64, then exactly as float64 for the binary searches
+    q = R.de + 1.0
+    q *= 1.0 / KEY_QUANTUM
+    kq = b << 21
+    kq |= q.astype(np.uint32)
+    perm = np.argsort(kq, kind="stable")  # adaptive: a camera frame comes in long sorted runs
+    key = kq.take(perm).astype(np.float64)
+    key *= KEY_QUANTUM
     dx, dy, de = dx.take(perm), dy.take(perm), de.take(perm)
-    rho = np.sqrt(dx * dx + dy * dy)
     counts = np.bincount(b, minlength=N_BINS + 1)[:N_BINS]
     m = int(counts.sum())  # the non-vertical rays come first
     bt = np.full(n, _F(max_range_m), dtype=_F)
     btype = np.zeros(n, dtype=np.int8)
     bid = np.zeros(n, dtype=np.int32)
-    _slabs(scene, R.ox, R.oy, R.oe, dx[:m], dy[:m], de[:m], bt, btype, bid)
     roff = np.zeros(N_BINS + 1, dtype=np.int64)
     np.cumsum(counts, out=roff[1:])
     occ = np.flatnonzero(counts)
+    cand = None
     if len(occ):
         # slopes from the float64 keys: the first and last ray of each bin bound its slopes
         de_lo = key[roff[occ]] - 4.0 * occ - 1.0
-        de_hi = key[roff[occ + 1] - 1] - 4.0 * occ - 1.0
+        de_hi = key[roff[occ + 1] - 1] - 4.0 * occ - 1.0 + KEY_QUANTUM
         s_lo = np.full(N_BINS, np.inf)
         s_hi = np.full(N_BINS, -np.inf)
         r_hi = np.full(N_BINS, -1.0)
         s_lo[occ] = de_lo / np.sqrt(np.maximum(1.0 - de_lo * de_lo, 1e-300))
         s_hi[occ] = de_hi / np.sqrt(np.maximum(1.0 - de_hi * de_hi, 1e-300))
-        r_hi[occ] = np.maximum.reduceat(bt[:m] * rho[:m], roff[occ]) * _WIDEN + _WIDEN_M
-        rise = de[:m] * bt[:m]
-        band = (min(float(rise.min()), 0.0) - _WIDEN_M, max(float(rise.max()), 0.0) + _WIDEN_M)
+        # candidates before the slabs: every ray may reach the range
+        r_hi[occ] = max_range_m * _WIDEN + _WIDEN_M
+        lo_de, hi_de = float(de_lo.min()), float(de_hi.max())
+        band = (min(lo_de * max_range_m, 0.0) - _WIDEN_M, max(hi_de * max_range_m, 0.0) + _WIDEN_M)
         centre = np.array([R.ox, R.oy, R.oe])
         prims = prepare_primitives(scene, centre, 0.0, float(s_lo[occ].min()), float(s_hi[occ].max()),
                                    float(r_hi.max()), N_BINS, False, band)
         cand = candidates(prims, key, s_lo, s_hi, r_hi)
-        if cand is not None:
-            cols32 = {k: P["cols"].astype(_F) for k, P in prims.items()}
-            _test_candidates(prims, cols32, cand, roff, counts, r_hi, dx, dy, de, rho, bt, btype, bid)
+    painted = None
+    if cand is not None and paint:
+        painted = plan_paint(scene, R.oe, prims, cand, roff, key)
+    todo = None
+    n_painted = 0
+    if painted is not None:  # the painted rays take their panel: no slab comes in front of it
+        done = painted_rays(painted)
+        btype[done] = T_PANEL
+        bid[done] = np.repeat(painted.ids, painted.q1 - painted.q0)
+        bt[done] = 0.0  # resolved: no later test wins, and they hold no reach
+        todo = np.ones(m, dtype=bool)
+        todo[done] = False
+        n_painted = len(done)
+    _slabs(scene, R.ox, R.oy, R.oe, dx[:m], dy[:m], de[:m], bt, btype, bid, todo)
+    if cand is not None:
+        if painted is not None:
+            test_sides(painted, dx, dy, de, bt, btype, bid)
+        rho = np.sqrt(dx * dx + dy * dy)
+        cols32 = {k: P["cols"].astype(_F) for k, P in prims.items()}
+        _test_candidates(prims, cols32, cand, roff, counts, r_hi, dx, dy, de, rho, bt, btype, bid, painted)
     typ[perm], ids[perm] = btype, bid  # back to the callers' order
+    return n_painted
 
 
-def _slabs(scene: CastScene, ox: float, oy: float, oe: float, dx, dy, de, bt, btype, bid) -> None:
-    """The large horizontal surfaces for rays from one origin (``cast_slabs`` in float32)."""
-    initial = bt[0]  # every ray's best so far: the range
+def _slabs(scene: CastScene, ox: float, oy: float, oe: float, dx, dy, de, bt, btype, bid, todo=None) -> None:
+    """The large horizontal surfaces for rays from one origin (``cast_slabs`` in float32), for
+    the rays ``todo`` (a mask; None: all), whose best so far is the range."""
+    initial = bt[0] if todo is None else _F(bt.max())  # every ray's best so far: the range
     for going_down, order in ((True, scene.up_order), (False, scene.down_order)):
-        act = np.flatnonzero(de < 0) if going_down else np.flatnonzero(de > 0)
+        side = de < 0 if going_down else de > 0
+        if todo is not None:
+            side &= todo
+        act = np.flatnonzero(side)
         first = True  # no hit yet on this side (the rays of the two sides are disjoint)
         for k in order:
             if not len(act):
@@ -146,16 +183,24 @@ def _slabs(scene: CastScene, ox: float, oy: float, oe: float, dx, dy, de, bt, bt
             act = np.compress(~hit, ci)
 
 
-def _test_candidates(prims, cols32, cand, roff, counts, r_hi, dx, dy, de, rho, bt, btype, bid) -> None:
+def _test_candidates(prims, cols32, cand, roff, counts, r_hi, dx, dy, de, rho, bt, btype, bid, painted) -> None:
     """Rank by rank, every bin's next candidate against its run of the (sorted) rays; a bin
     leaves when its next candidate's distance bound is beyond the farthest best hit of its rays.
-    Hits are kept in (bt, btype, bid)."""
+    Hits are kept in (bt, btype, bid). ``painted`` (:class:`.camera_paint.Paint` or None): bins
+    whose first candidate is done, their rays ``q0..q1`` resolved (:mod:`.camera_paint`): they
+    start at their second candidate, whose runs leave those rays out where they end inside them."""
     typ, pos, dist, r0, r1, off = cand
     bins = np.flatnonzero(off[1:] > off[:-1])
     c0, c1 = off[bins], off[bins + 1]
     multi = len(prims) > 1
     n_rays = int(roff[-1])
     reach = bt[:n_rays] * rho[:n_rays]  # plan distance of each ray's best hit, kept up to date
+    if painted is not None:  # (their rays' reach is 0: resolved)
+        r0, r1 = clip_runs(off, r0, r1, painted)
+        start = np.zeros(N_BINS, dtype=np.int64)
+        start[painted.bins] = 1
+        c0 = c0 + start[bins]
+    _update_reach(bins, roff, counts, reach, r_hi, n_rays)  # after the slabs
     rank = 0
     while len(bins):
         c = c0 + rank
@@ -187,19 +232,23 @@ def _test_candidates(prims, cols32, cand, roff, counts, r_hi, dx, dy, de, rho, b
                 bid[r] = np.repeat(P["index"].take(p), lens).take(win)
                 tw *= rho.take(r)
                 reach[r] = tw
-        # the bins' farthest reach after this rank (over all their rays)
-        starts = roff[bins]
-        if len(bins) * 4 > len(counts):  # many bins: reduce over [start, end) pairs, no gather
-            pairs = np.stack([starts, roff[bins + 1]], axis=1).ravel()
-            r_hi[bins] = np.maximum.reduceat(reach, pairs[:-1] if pairs[-1] >= n_rays else pairs)[::2]
-        else:
-            lens = counts[bins]
-            ends = np.cumsum(lens)
-            rays = np.arange(int(ends[-1]), dtype=np.int64) + np.repeat(starts - (ends - lens), lens)
-            r_hi[bins] = np.maximum.reduceat(reach[rays], ends - lens)
-        r_hi[bins] *= _WIDEN
-        r_hi[bins] += _WIDEN_M
+        _update_reach(bins, roff, counts, reach, r_hi, n_rays)  # the bins' farthest reach after this rank
         rank += 1
+
+
+def _update_reach(bins, roff, counts, reach, r_hi, n_rays) -> None:
+    """``r_hi`` of ``bins``: the farthest ``reach`` over their rays, widened."""
+    starts = roff[bins]
+    if len(bins) * 4 > len(counts):  # many bins: reduce over [start, end) pairs, no gather
+        pairs = np.stack([starts, roff[bins + 1]], axis=1).ravel()
+        r_hi[bins] = np.maximum.reduceat(reach, pairs[:-1] if pairs[-1] >= n_rays else pairs)[::2]
+    else:
+        lens = counts[bins]
+        ends = np.cumsum(lens)
+        rays = np.arange(int(ends[-1]), dtype=np.int64) + np.repeat(starts - (ends - lens), lens)
+        r_hi[bins] = np.maximum.reduceat(reach[rays], ends - lens)
+    r_hi[bins] *= _WIDEN
+    r_hi[bins] += _WIDEN_M
 
 
 def panel_origin_cols(scene: CastScene, ox: float, oy: float, oe: float) -> tuple[np.ndarray, ...]:
@@ -246,8 +295,14 @@ def _exact_hits(scene: CastScene, R: Rays, typ, ids, max_range_m: float) -> RayH
     dx, dy, de = R.dx, R.dy, R.de
     lut = scene.lut_off.take(typ)
     lut += ids
-    # contiguous columns (a row gather is cheaper, but arithmetic on its strided columns is not)
-    A, Bx, By, Be, U0, Ux, Uy, V0, Vy, Ve = (c.take(lut) for c in plane_table(scene, ox, oy, oe))
+    # contiguous columns (a row gather is cheaper, but arithmetic on its strided columns is not),
+    # gathered into one block: take with out= and mode "clip" (every entry is valid) writes in
+    # place, where mode "raise" would buffer
+    tab = plane_table(scene, ox, oy, oe)
+    block = np.empty((len(tab), len(lut)))
+    for k, c in enumerate(tab):
+        np.take(c, lut, out=block[k], mode="clip")
+    A, Bx, By, Be, U0, Ux, Uy, V0, Vy, Ve = block
     with np.errstate(divide="ignore", invalid="ignore"):  # in place: no temporaries
         den = np.multiply(Bx, dx, out=Bx)
         den += np.multiply(By, dy, out=By)
@@ -261,11 +316,11 @@ def _exact_hits(scene: CastScene, R: Rays, typ, ids, max_range_m: float) -> RayH
         w += np.multiply(Ve, de, out=Ve)
         w *= t
         v = np.add(V0, w, out=V0)
-    counts = np.bincount(typ, minlength=T_SPH + 1)
-    for k in (T_CYL, T_SPH):
-        if not counts[k]:
-            continue
+    round_types = [k for k, r in ((T_CYL, scene.cr), (T_SPH, scene.sr)) if len(r)]
+    for k in round_types:
         s = np.flatnonzero(typ == k)
+        if not len(s):
+            continue
         j = ids.take(s).astype(np.intp)  # (int32 fancy indices are several times slower)
         sdx, sdy, sde = dx.take(s), dy.take(s), de.take(s)
         with np.errstate(divide="ignore", invalid="ignore"):

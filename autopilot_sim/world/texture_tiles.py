@@ -114,11 +114,24 @@ class TextureTiles:
                         self.clear()  # the values do not depend on the cache: start again
                         return self.sample(index, seed, u_m, v_m)
                     hot = hot[:self.max_tiles]
-                pages.table.ravel()[hot] = self._fill(index, seed, pages, hot, texel)
+                # (hot is sorted) the misses in tiles that stay uncomputed
+                at = np.minimum(np.searchsorted(hot, pm), len(hot) - 1)
+                cold = hot.take(at) != pm
+                direct = miss[cold]
+                # the new tiles' texels and the other misses in one evaluation (a call costs
+                # as much as a few hundred points)
+                tu_m, tv_m = self._tile_coords(pages, hot, texel)
+                du_m, dv_m = (iu.take(direct) + 0.5) * texel, (iv.take(direct) + 0.5) * texel
+                vals = self._evaluate(index, np.concatenate([tu_m, du_m]), np.concatenate([tv_m, dv_m]), seed)
+                vals = np.asarray(vals, dtype=np.uint8)
+                pages.table.ravel()[hot] = self._store(vals[:len(tu_m)], len(hot))
+                direct_grey = vals[len(tu_m):]
                 slot[miss] = pages.table.take(pm)
-                miss = miss[slot.take(miss) < 0]
-            if len(miss):  # tiles not worth computing: the procedural value at the texel centre
+                slot[direct] = 0
+            elif len(miss):  # tiles not worth computing: the procedural value at the texel centre
                 direct = miss
+                du_m, dv_m = (iu.take(direct) + 0.5) * texel, (iv.take(direct) + 0.5) * texel
+                direct_grey = self._evaluate(index, du_m, dv_m, seed)
                 slot[miss] = 0
         slot <<= 2 * _SHIFT  # the tile's first texel in the pool
         out_u = iu & _MASK
@@ -126,20 +139,23 @@ class TextureTiles:
         slot += out_u
         slot += iv & _MASK
         grey = self._pool.take(slot)
-        if direct is not None:
-            grey[direct] = self._evaluate(index, (iu.take(direct) + 0.5) * texel, (iv.take(direct) + 0.5) * texel, seed)
+        if direct is not None and len(direct):
+            grey[direct] = direct_grey
         return grey
 
-    def _fill(self, index: int, seed: int, pages: _Pages, missing: np.ndarray, texel: float) -> np.ndarray:
-        """Compute the tiles at flat page positions ``missing``; returns their pool slots."""
+    @staticmethod
+    def _tile_coords(pages: _Pages, missing: np.ndarray, texel: float) -> tuple[np.ndarray, np.ndarray]:
+        """Texel centres (u, v m) of the tiles at flat page positions ``missing``, tile by tile."""
         nv = pages.table.shape[1]
         tu = (missing // nv + pages.tu0).astype(np.int64)
         tv = (missing % nv + pages.tv0).astype(np.int64)
         k = np.arange(TILE * TILE, dtype=np.int64)
         iu = (tu[:, None] << _SHIFT) + (k >> _SHIFT)[None, :]
         iv = (tv[:, None] << _SHIFT) + (k & _MASK)[None, :]
-        grey = self._evaluate(index, ((iu + 0.5) * texel).ravel(), ((iv + 0.5) * texel).ravel(), seed)
-        n = len(missing)
+        return ((iu + 0.5) * texel).ravel(), ((iv + 0.5) * texel).ravel()
+
+    def _store(self, grey: np.ndarray, n: int) -> np.ndarray:
+        """Keep ``n`` computed tiles (grey levels tile by tile); returns their pool slots."""
         if self._used + n > len(self._pool):
             pool = np.zeros((max(2 * len(self._pool), self._used + n), TILE * TILE), dtype=np.uint8)
             pool[:self._used] = self._pool[:self._used]

@@ -124,6 +124,8 @@ def procedural_intensity(texture_index, u_m, v_m, seed: int) -> np.ndarray:
 
 
 _TILES = TextureTiles(_family_grey)  # a cache only: the values do not depend on it
+
+
 def texture_intensity(texture_index, u_m, v_m, seed: int) -> np.ndarray:
     """Grey level (uint8, 0-255) of textures at texture coordinates, vectorised: the procedural
     value at the centre of the 1 cm texel holding each point (see module docstring).
@@ -156,8 +158,8 @@ def texture_intensity(texture_index, u_m, v_m, seed: int) -> np.ndarray:
             return out
         code = idx.astype(np.int16)
         code[idx < 0] = -1
-    # the points grouped by texture: one radix sort (int16), then contiguous slices
-    order = np.argsort(code, kind="stable")
+    # the points grouped by texture: one radix sort (int8 codes: a single pass), then slices
+    order = np.argsort(code.astype(np.int8) if len(TEXTURE_NAMES) < 127 else code, kind="stable")
     bounds = np.searchsorted(code.take(order), np.arange(len(TEXTURE_NAMES) + 1) - 0.5)
     us, vs = u.take(order), v.take(order)
     grey = np.zeros(len(code), dtype=np.uint8)

@@ -4,7 +4,8 @@ Input per floor (a layer of the multi-floor map): an occupancy probability grid 
 see :class:`FloorMap` for the axes), the floor's elevation and ceiling height, and a *passage*
 mask: the cells above which the floor slab is open (a stairwell or atrium hole, learnt from the
 down-mirror beams seeing the floor below), the only places where the vehicle may move between
-floors. Obstacles are inflated by ``radius + margin`` with a distance transform; unknown cells
+floors (and, optionally, the cells where the vehicle's own centre is known to cross the slab).
+Obstacles are inflated by ``radius + margin`` with a distance transform; unknown cells
 count as free or occupied as configured.
 
 A point ``p = (north, east, up)`` is free when it lies in some floor's flight band
@@ -40,7 +41,10 @@ class FloorMap:
     """One floor layer: ``occupancy`` (rows, cols) probabilities in [0, 1], negative = unknown.
     Columns run north and rows east (as the SLAM grids): the centre of cell (row, col) is
     ``origin_xy_m + ((col, row) + 0.5) * resolution_m`` in (north, east), metres.
-    ``passage`` (rows, cols) bool on the same grid: the slab of this floor is open there."""
+    ``passage`` (rows, cols) bool on the same grid: the slab of this floor is open there.
+    ``passage_centres`` (rows, cols) bool, optional: cells where the vehicle's centre is known to
+    cross the slab (it flew through there: a learnt passage, :mod:`companion.slam.passage_map`),
+    passable without ``passage_margin_m`` from the edge of ``passage`` (clearance still applies)."""
 
     elevation_m: float
     ceiling_height_m: float
@@ -48,6 +52,7 @@ class FloorMap:
     origin_xy_m: np.ndarray
     resolution_m: float
     passage: np.ndarray | None = None
+    passage_centres: np.ndarray | None = None
 
 
 class ConfigurationSpace:
@@ -86,6 +91,8 @@ class ConfigurationSpace:
                 passage.append(_resample(inside * f.resolution_m, f, centres, 0.0) >= cfg.passage_margin_m)
             else:
                 passage.append(np.zeros((rows, cols), bool))
+            if f.passage_centres is not None and f.passage_centres.any():
+                passage[-1] |= _resample(f.passage_centres.astype(bool), f, centres, False)
         layers = []
         for k in range(len(self.floors)):
             layers.append(clear[k])

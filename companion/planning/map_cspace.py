@@ -15,8 +15,21 @@ What the map does not know, configuration supplies:
   caller must cover (the start and the goal), so a goal beyond the mapped area is a query in
   unknown space, not outside the configuration space;
 - the ceiling height of a floor (``ceiling_height_m``, capped by the next layer's elevation);
-- passages between floors (stairwell holes) are not mapped yet: every layer has none, so paths
-  stay on one floor.
+  the slabs' holes, though, are measured: see below.
+
+Passages between floors (the stairwell and atrium holes, the only ways from one floor's band
+to the next): what the companion learnt from its own sensors, never from the world file. The
+map's ``passages`` (:class:`companion.slam.passage_map.PassageMap`, attached by
+:func:`~companion.slam.passage_map.passage_map_of` and fed by the pipeline with the mirror beams
+that went through a floor's plane and with the vehicle's own track) gives each layer above
+another its :attr:`FloorMap.passage` (the cells seen open: the vehicle keeps
+``cspace.passage_margin_m`` from their edge) and :attr:`FloorMap.passage_centres` (where the
+vehicle's centre itself crossed the floor's plane: passable again without that margin), at the
+layers' current elevations. A layer with nothing learnt has no passage, so a cross-floor query
+before the vehicle has been up or down (or seen down through a hole) has no path; the lowest
+floor never has one. One climb through a stairwell leaves a narrow learnt passage (about the
+vehicle's width); on the companion's map it costs no more planning time than the true hole
+would (docs/bench_fragments/cross_floor_server.md: the unknown space counted free dominates).
 
 Frames: the SLAM grids are (north, east) with columns along north and rows along east, as
 :class:`FloorMap` expects; elevation up from the take-off floor. Pure numpy.
@@ -29,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.planning.configuration_space import ConfigurationSpace, CSpaceConfig, FloorMap
+from companion.slam.passage_map import PassageLayer
 from floorhop.config import Section, param
 
 
@@ -45,7 +59,8 @@ class MapPlanningConfig(Section):
 @dataclass(frozen=True)
 class LayerSnapshot:
     """A copy of one map layer: ``log_odds`` (rows = east, cols = north), its cell (0, 0) corner
-    ``origin_xy_m`` (north, east), cell size, and the floor's elevation (m, up)."""
+    ``origin_xy_m`` (north, east), cell size, and the floor's elevation (m, up); ``passage``: the
+    holes learnt in its slab (own grid), if any."""
 
     layer_id: int
     elevation_m: float
@@ -53,15 +68,45 @@ class LayerSnapshot:
     origin_xy_m: np.ndarray
     resolution_m: float
     clamp_logodds: float
+    passage: PassageLayer | None = None
 
 
-def snapshot_layers(mlmap) -> list[LayerSnapshot]:
-    """Copies of every layer of a :class:`companion.slam.multilayer_map.MultiLayerMap`."""
+def snapshot_layers(mlmap, passages=None) -> list[LayerSnapshot]:
+    """Copies of every layer of a :class:`companion.slam.multilayer_map.MultiLayerMap`, with the
+    passages of ``passages`` (default: the map's own ``passages`` attribute, see
+    :func:`companion.slam.passage_map.passage_map_of`; None: no passage) at the layers'
+    current elevations."""
+    passages = passages if passages is not None else getattr(mlmap, "passages", None)
+    learnt = {}
+    if passages is not None:
+        learnt = passages.snapshot([(int(l.id), float(l.elevation_m)) for l in mlmap.layers])
     out = []
     for layer in mlmap.layers:
         g = layer.grid
         out.append(LayerSnapshot(int(layer.id), float(layer.elevation_m), np.array(g.log_odds, np.float32, copy=True),
-                                 np.array(g.origin_xy_m, float, copy=True), float(g.resolution_m), float(g.clamp_logodds)))
+                                 np.array(g.origin_xy_m, float, copy=True), float(g.resolution_m), float(g.clamp_logodds),
+                                 learnt.get(int(layer.id))))
+    return out
+
+
+def _passage_on(p: PassageLayer, mask: np.ndarray, lo: np.ndarray, res: float, shape: tuple[int, int]) -> np.ndarray:
+    """A passage mask resampled (nearest cell) onto the common grid (corner ``lo``, ``shape``)."""
+    out = np.zeros(shape, bool)
+    if not mask.any():
+        return out
+    # only the window of the common grid the passage grid covers
+    pr, pc = mask.shape
+    c0, r0 = (max(0, int(np.floor(v))) for v in (p.origin_xy_m - lo) / res)
+    c1, r1 = (int(np.ceil(v)) for v in (p.origin_xy_m + np.array([pc, pr]) * p.resolution_m - lo) / res)
+    c1, r1 = min(c1, shape[1]), min(r1, shape[0])
+    if c1 <= c0 or r1 <= r0:
+        return out
+    centres = lo + (np.stack(np.meshgrid(np.arange(c0, c1), np.arange(r0, r1)), axis=-1) + 0.5) * res
+    c = np.floor((centres - p.origin_xy_m) / p.resolution_m).astype(np.int64)
+    ok = (c[..., 0] >= 0) & (c[..., 0] < pc) & (c[..., 1] >= 0) & (c[..., 1] < pr)
+    win = np.zeros(ok.shape, bool)
+    win[ok] = mask[c[ok][:, 1], c[ok][:, 0]]
+    out[r0:r1, c0:c1] = win
     return out
 
 
@@ -76,7 +121,8 @@ def occupancy_probability(log_odds: np.ndarray, clamp: float) -> np.ndarray:
 def floor_maps(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
                cover_xy_m: np.ndarray | None = None) -> list[FloorMap]:
     """One :class:`FloorMap` per layer (sorted by elevation), all on one padded common extent that
-    contains every layer and ``cover_xy_m`` (N, 2) (north, east) with ``pad_m`` to spare. With no
+    contains every layer and ``cover_xy_m`` (N, 2) (north, east) with ``pad_m`` to spare, with
+    the layer's learnt passage (not the lowest floor's) resampled onto it. With no
     layer (or only empty grids) a single unknown floor at elevation 0 covering ``cover_xy_m``."""
     cfg = cfg or MapPlanningConfig()
     snaps = sorted((s for s in snaps if s.log_odds.size), key=lambda s: s.elevation_m) or []
@@ -108,7 +154,11 @@ def floor_maps(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
         ceiling = cfg.ceiling_height_m
         if k + 1 < len(snaps):
             ceiling = min(ceiling, snaps[k + 1].elevation_m - s.elevation_m)
-        out.append(FloorMap(s.elevation_m, ceiling, occ, lo.copy(), res))
+        hole = centres = None
+        if s.passage is not None and k > 0:
+            hole = _passage_on(s.passage, s.passage.hole, lo, res, shape)
+            centres = _passage_on(s.passage, s.passage.centres, lo, res, shape)
+        out.append(FloorMap(s.elevation_m, ceiling, occ, lo.copy(), res, hole, centres))
     return out
 
 

@@ -221,3 +221,36 @@ def test_no_map_means_hold_unless_told_to_plan_in_unknown_space():
     node = PlannerNode(PlanningConfig(require_map=False), list, threaded=False)
     pos, _, _ = fly(node, start, target, None)
     assert np.linalg.norm(pos - target) < 0.05  # straight through unknown space
+
+
+def test_a_cross_floor_request_flies_up_where_the_vehicle_learnt_a_passage():
+    from companion.slam.passage_map import MirrorSegments, passage_map_of
+
+    m = room_map()
+    g1 = m.add_layer(3.5).grid  # floor 1: the same room
+    g1.ensure_contains(np.array([0.0, 0.0]), np.array([20.0, 10.0]))
+    g1.log_odds[:] = m.layers[0].grid.log_odds
+    start, target = np.array([3.0, 3.0, -1.2]), np.array([3.0, 3.0, -4.7])
+    node = PlannerNode(PlanningConfig(budget_s=30.0), lambda: snapshot_layers(m), threaded=False)
+    for k in range(2):  # planned inline, installed with the next request
+        node.on_estimate(0.1 * k, start)
+        node.on_request(0.1 * k, request(start, target))
+    assert node.state == "failed"  # no passage learnt yet: floor 1 cannot be reached
+
+    hook = type("Slam", (), {"map": m, "localise_only": False})()
+    passages = passage_map_of(hook)
+    none = MirrorSegments(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool))
+    for z in np.arange(1.2, 4.71, 0.05):  # the vehicle climbed at (15, 5) (e.g. a stairwell beyond the door)
+        passages.update(none, np.array([15.0, 5.0, 0.0]), float(z), [(l.id, l.elevation_m) for l in m.layers])
+    for k in range(1, 15):  # retried after retry_s with the newer map
+        node.on_estimate(0.2 * k, start)
+        node.on_request(0.2 * k, request(start, target))
+        if node.server.plan is not None:
+            break
+    assert node.state == "following" and node.counters["failures"] == 1
+    up = node.server.plan.path_ned * [1, 1, -1]
+    pts = np.concatenate([a + (b - a) * np.linspace(0, 1, 50)[:, None] for a, b in zip(up[:-1], up[1:])])
+    between = pts[(pts[:, 2] > 2.4) & (pts[:, 2] < 3.9)]  # between floor 0's band and floor 1's
+    assert len(between) and np.hypot(*(between[:, :2] - [15.0, 5.0]).T).max() <= 0.1 + 0.05  # up where it climbed
+    crossing = pts[np.argmin(np.abs(pts[:, 0] - 10.0))]
+    assert 7.0 < crossing[1] < 9.0  # through the door to get there

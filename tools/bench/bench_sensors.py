@@ -4,10 +4,13 @@ CDR encoding of LaserScan and Image, each beside a named baseline measured in th
 - laser: ``Laser.scan`` (one vectorised ``cast`` for the whole swept scan) vs ``per-beam loop``
   (the same model, one ``cast`` call per beam, pose interpolated per beam);
 - camera: ``Camera.render`` of a still pose split into the cast (``Raycaster.cast_from``, the
-  one-origin path) / texture lookup / the camera's own work, against the general ``cast``, the
-  procedural textures evaluated per pixel and a ``naive render`` (pixel rays rebuilt each frame,
-  float64 throughout, ``rays @ R.T`` on a transposed view); and ``Camera.render`` along a flight
-  (1 m/s, 10 Hz), where texture tiles are met for the first time;
+  one-origin path) / texture lookup / the camera's own work, against the one-origin path without
+  first-wall painting (``cast_one_origin(..., paint=False)``, the previous camera path; render and
+  cast interleaved with the measured ones), the general ``cast``, the procedural textures
+  evaluated per pixel and a ``naive render`` (pixel rays rebuilt each frame, float64 throughout,
+  ``rays @ R.T`` on a transposed view); and ``Camera.render`` along a flight (1 m/s, 10 Hz),
+  where texture tiles are met for the first time, also with the unpainted path (run first, each
+  flight from an empty tile cache);
 - messages: ``floorhop.msgs`` (rosbags CDR) vs ``pickle`` and ``json`` of the same fields.
 
 Prints median wall-clock and CPU times (ms or us) as a markdown table, with the load average.
@@ -31,7 +34,9 @@ from autopilot_sim.sensors.camera import Camera, pinhole_intrinsics, pixel_rays_
 from autopilot_sim.sensors.config import CameraConfig, LaserConfig
 from autopilot_sim.sensors.laser import Laser
 from autopilot_sim.world.building_file import load_building
-from autopilot_sim.world.raycast import Raycaster
+from autopilot_sim.world.camera_cast import cast_one_origin
+from autopilot_sim.world.ray_hits import Rays
+from autopilot_sim.world.raycast import Raycaster, _directions
 from autopilot_sim.world import textures
 from autopilot_sim.world.textures import procedural_intensity, texture_intensity
 from floorhop import msgs
@@ -49,6 +54,40 @@ def median_s(fn, repeats: int, warmup: int = 2) -> tuple[float, float]:
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return statistics.median(wall), statistics.median(cpu)
+
+
+def medians_interleaved(fns, repeats: int, warmup: int = 2) -> list[tuple[float, float]]:
+    """(median wall-clock s, median process CPU s) of each of ``fns``, called in turn
+    ``repeats`` times (interleaved, so that a changing machine load hits them alike)."""
+    for _ in range(warmup):
+        for fn in fns:
+            fn()
+    wall, cpu = [[] for _ in fns], [[] for _ in fns]
+    for _ in range(repeats):
+        for k, fn in enumerate(fns):
+            c, t = time.process_time(), time.perf_counter()
+            fn()
+            wall[k].append(time.perf_counter() - t)
+            cpu[k].append(time.process_time() - c)
+    return [(statistics.median(w), statistics.median(c)) for w, c in zip(wall, cpu)]
+
+
+class UnpaintedCaster:
+    """``Raycaster`` whose one-origin path resolves every ray through the candidate tests (no
+    first-wall painting): the previous camera path, a baseline."""
+
+    def __init__(self, caster: Raycaster):
+        self.caster = caster
+        self.building = caster.building
+
+    def cast_from(self, origin_ned, dirs_ned, max_range_m: float = 30.0):
+        o = np.asarray(origin_ned, dtype=float)
+        dx, dy, de = _directions(dirs_ned)
+        rays = Rays(float(o[0]), float(o[1]), -float(o[2]), dx, dy, de)
+        return cast_one_origin(self.caster.scene, rays, float(max_range_m), paint=False)
+
+    def cast(self, origins_ned, dirs_ned, max_range_m: float = 30.0):
+        return self.caster.cast(origins_ned, dirs_ned, max_range_m)
 
 
 def ms(x: tuple[float, float]) -> tuple[float, float]:
@@ -128,11 +167,23 @@ def bench_camera(building, caster, repeats: int) -> list[tuple[str, str, tuple[f
         k[0] += 1
         cam.render(k[0] / 15.0, p, R)
 
+    old_cam = Camera(cfg, UnpaintedCaster(caster), texture_intensity, np.random.default_rng(0),
+                     texture_seed=building.seed)
+    j = [0]
+
+    def render_old():
+        j[0] += 1
+        old_cam.render(j[0] / 15.0, p, R)
+
     # a still camera's steady state: the texture tiles it keeps seeing are made (MIN_SAMPLES samples)
-    total = median_s(render, repeats, warmup=100)
+    for _ in range(100):
+        render()
+    total, total_old = medians_interleaved([render, render_old], repeats)
     o, dirs = p + R @ cam.offset_frd_m, (np.ascontiguousarray(R) @ cam._rays_cast).T  # as the camera casts
-    fast = median_s(lambda: caster.cast_from(o, dirs, cfg.max_range_m), repeats)
-    general = median_s(lambda: caster.cast(o, dirs, cfg.max_range_m), repeats)
+    unpainted = UnpaintedCaster(caster)
+    fast, old, general = medians_interleaved([lambda: caster.cast_from(o, dirs, cfg.max_range_m),
+                                              lambda: unpainted.cast_from(o, dirs, cfg.max_range_m),
+                                              lambda: caster.cast(o, dirs, cfg.max_range_m)], repeats)
     hits = caster.cast_from(o, dirs, cfg.max_range_m)
     tex_t = median_s(lambda: texture_intensity(hits.texture, hits.u_m, hits.v_m, building.seed), repeats)
     proc_t = median_s(lambda: procedural_intensity(hits.texture, hits.u_m, hits.v_m, building.seed), max(2, repeats // 4))
@@ -148,6 +199,7 @@ def bench_camera(building, caster, repeats: int) -> list[tuple[str, str, tuple[f
     # the naive baseline calls the real texture function on replayed hits: its own work is the rest
     naive = median_s(lambda: naive_render(cfg, Replay(), building.seed, rng, p, R), repeats)
     naive_own = (naive[0] - tex_t[0], naive[1] - tex_t[1])
+    flight_old = bench_flight(building, UnpaintedCaster(caster), cfg)
     flight = bench_flight(building, caster, cfg)
     return [
         (f"camera frame ({cfg.width_px}x{cfg.height_px}, {cfg.width_px * cfg.height_px} rays), still pose",
@@ -155,12 +207,16 @@ def bench_camera(building, caster, repeats: int) -> list[tuple[str, str, tuple[f
         ("", "  of which Raycaster.cast_from (one-origin path)", ms(fast)),
         ("", "  of which texture_intensity (texel tiles cached)", ms(tex_t)),
         ("", "  of which the camera's own work (rays, shading, exposure, noise)", ms(own)),
-        ("", "baseline: Raycaster.cast (general path)", ms(general)),
+        ("", "baseline: Camera.render, one-origin path without first-wall painting (interleaved)", ms(total_old)),
+        ("", "baseline: one-origin path without first-wall painting (interleaved)", ms(old)),
+        ("", "baseline: Raycaster.cast (general path, interleaved)", ms(general)),
         ("", "baseline: procedural_intensity (per-pixel hashes)", ms(proc_t)),
         ("", "baseline: naive render's own work (rays per frame, float64, transposed matmul)", ms(naive_own)),
         ("camera frames along a flight (turning 0.6 rad/s, 10 Hz, 150 frames)", "Camera.render", ms(flight[0])),
         ("", "  of which texture_intensity (tiles met for the first time)", ms(flight[1])),
         ("", "baseline: procedural_intensity", ms(flight[2])),
+        ("", "baseline: Camera.render, one-origin path without first-wall painting (same flight, run before)",
+         ms(flight_old[0])),
     ]
 
 
