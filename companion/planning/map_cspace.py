@@ -24,10 +24,19 @@ map's ``passages`` (:class:`companion.slam.passage_map.PassageMap`, attached by
 that went through a floor's plane and with the vehicle's own track) gives each layer above
 another its :attr:`FloorMap.passage` (the cells seen open: the vehicle keeps
 ``cspace.passage_margin_m`` from their edge) and :attr:`FloorMap.passage_centres` (where the
-vehicle's centre itself crossed the floor's plane: passable again without that margin), at the
-layers' current elevations. A layer with nothing learnt has no passage, so a cross-floor query
-before the vehicle has been up or down (or seen down through a hole) has no path; the lowest
-floor never has one. One climb through a stairwell leaves a narrow learnt passage (about the
+vehicle's centre itself crossed the floor's plane, or where the up beams saw through the slab
+with no slab seen within the vehicle's radius: passable without that margin), at the layers'
+current elevations. A layer with nothing learnt has no passage, so a cross-floor query before
+the vehicle has been up or down (or seen through a hole) has no path; the lowest floor never
+has one.
+
+The floor above the top layer, before it has a layer (a first climb): the passage map keeps the
+up beams that went through the slab over the top floor (:meth:`PassageMap.above_top`: the slab's
+underside from the up beams' ceiling, the cells seen through). When a query must reach above
+that underside, :func:`floor_maps` adds a *provisional* floor ``provisional_slab_m`` over it
+(lowered to keep the goal in its flight band, never below the underside), all unknown (free per
+``cspace.unknown_is_free``), its passage the cells seen through; the top layer's ceiling is
+then the underside. Without that evidence (never under a hole) no floor is added: no path. One climb through a stairwell leaves a narrow learnt passage (about the
 vehicle's width); on the companion's map it costs no more planning time than the true hole
 would (docs/bench_fragments/cross_floor_server.md: the unknown space counted free dominates).
 
@@ -53,6 +62,7 @@ class MapPlanningConfig(Section):
     pad_m: float = param(2.0, "unknown border added around the map and around the start and goal", "m", ge=0.0, le=50.0)
     planning_margin_m: float = param(0.1, "extra clearance the path is searched with (the smooth trajectory then has room; checked with the normal clearance)", "m", ge=0.0, le=2.0)
     vertical_slack_m: float = param(0.3, "a same-floor query flies within this of the start's and goal's heights (0: the whole flight band)", "m", ge=0.0, le=10.0)
+    provisional_slab_m: float = param(0.5, "slab thickness assumed for a floor above the map seen only from below (its elevation over the slab's underside)", "m", ge=0.0, le=3.0)
     cspace: CSpaceConfig = CSpaceConfig(unknown_is_free=True)
 
 
@@ -69,6 +79,16 @@ class LayerSnapshot:
     resolution_m: float
     clamp_logodds: float
     passage: PassageLayer | None = None
+    above: "SlabAbove | None" = None
+
+
+@dataclass(frozen=True)
+class SlabAbove:
+    """The slab over the top layer while the floor above has no layer: its underside's elevation
+    (m up, from the up beams) and the passage seen through it from below (None: none seen)."""
+
+    underside_m: float
+    passage: PassageLayer | None
 
 
 def snapshot_layers(mlmap, passages=None) -> list[LayerSnapshot]:
@@ -77,15 +97,19 @@ def snapshot_layers(mlmap, passages=None) -> list[LayerSnapshot]:
     :func:`companion.slam.passage_map.passage_map_of`; None: no passage) at the layers'
     current elevations."""
     passages = passages if passages is not None else getattr(mlmap, "passages", None)
-    learnt = {}
+    learnt, above, top = {}, None, None
+    floors = [(int(l.id), float(l.elevation_m)) for l in mlmap.layers]
     if passages is not None:
-        learnt = passages.snapshot([(int(l.id), float(l.elevation_m)) for l in mlmap.layers])
+        learnt = passages.snapshot(floors)
+        slab = passages.above_top(floors) if floors and hasattr(passages, "above_top") else None
+        if slab is not None:
+            above, top = SlabAbove(*slab), max(floors, key=lambda f: f[1])[0]
     out = []
     for layer in mlmap.layers:
         g = layer.grid
         out.append(LayerSnapshot(int(layer.id), float(layer.elevation_m), np.array(g.log_odds, np.float32, copy=True),
                                  np.array(g.origin_xy_m, float, copy=True), float(g.resolution_m), float(g.clamp_logodds),
-                                 learnt.get(int(layer.id))))
+                                 learnt.get(int(layer.id)), above if int(layer.id) == top else None))
     return out
 
 
@@ -119,16 +143,22 @@ def occupancy_probability(log_odds: np.ndarray, clamp: float) -> np.ndarray:
 
 
 def floor_maps(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
-               cover_xy_m: np.ndarray | None = None) -> list[FloorMap]:
+               cover_xy_m: np.ndarray | None = None, goal_up_m: float | None = None) -> list[FloorMap]:
     """One :class:`FloorMap` per layer (sorted by elevation), all on one padded common extent that
     contains every layer and ``cover_xy_m`` (N, 2) (north, east) with ``pad_m`` to spare, with
     the layer's learnt passage (not the lowest floor's) resampled onto it. With no
-    layer (or only empty grids) a single unknown floor at elevation 0 covering ``cover_xy_m``."""
+    layer (or only empty grids) a single unknown floor at elevation 0 covering ``cover_xy_m``;
+    an empty layer among others (opened during a climb, nothing integrated yet) is all unknown.
+    With ``goal_up_m`` (m up) above the underside of the slab the top layer's up beams saw
+    (:class:`SlabAbove`), a provisional unknown floor over it (see the module docstring)."""
     cfg = cfg or MapPlanningConfig()
-    snaps = sorted((s for s in snaps if s.log_odds.size), key=lambda s: s.elevation_m) or []
+    # an empty layer (just opened: nothing integrated while climbing) is a floor all unknown
+    snaps = sorted(snaps, key=lambda s: s.elevation_m) if any(s.log_odds.size for s in snaps) else []
     res = min((s.resolution_m for s in snaps), default=0.05)
     pts = [] if cover_xy_m is None else [np.asarray(cover_xy_m, float).reshape(-1, 2)]
     for s in snaps:
+        if not s.log_odds.size:
+            continue
         rows, cols = s.log_odds.shape
         pts.append(np.array([s.origin_xy_m, s.origin_xy_m + np.array([cols, rows]) * s.resolution_m]))
     if not pts:
@@ -143,7 +173,9 @@ def floor_maps(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
     for k, s in enumerate(snaps):
         occ = np.full(shape, -1.0)
         p = occupancy_probability(s.log_odds, s.clamp_logodds)
-        if abs(s.resolution_m - res) < 1e-9:
+        if not s.log_odds.size:
+            pass
+        elif abs(s.resolution_m - res) < 1e-9:
             c0, r0 = (int(round(v)) for v in (s.origin_xy_m - lo) / res)
             occ[r0:r0 + p.shape[0], c0:c0 + p.shape[1]] = p
         else:  # a coarser layer: nearest-cell resampling onto the common grid
@@ -159,7 +191,27 @@ def floor_maps(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
             hole = _passage_on(s.passage, s.passage.hole, lo, res, shape)
             centres = _passage_on(s.passage, s.passage.centres, lo, res, shape)
         out.append(FloorMap(s.elevation_m, ceiling, occ, lo.copy(), res, hole, centres))
+    top = snaps[-1]
+    if goal_up_m is not None and top.above is not None and float(goal_up_m) > top.above.underside_m:
+        out.append(_provisional_floor(top, out[-1], cfg, float(goal_up_m), lo, res, shape))
     return out
+
+
+def _provisional_floor(top: LayerSnapshot, top_map: FloorMap, cfg: MapPlanningConfig, goal_up_m: float,
+                       lo: np.ndarray, res: float, shape: tuple[int, int]) -> FloorMap:
+    """The floor over ``top``'s slab (no layer yet), all unknown, with the passage seen from
+    below; caps ``top_map``'s ceiling at the slab's underside."""
+    c = top.above.underside_m
+    cs = cfg.cspace
+    elevation = max(c, min(c + cfg.provisional_slab_m, goal_up_m - cs.min_height_m - 0.05))
+    ceiling = max(cfg.ceiling_height_m, goal_up_m - elevation + cs.ceiling_margin_m + 0.1)
+    top_map.ceiling_height_m = min(top_map.ceiling_height_m, c - top.elevation_m)
+    hole = centres = None
+    p = top.above.passage
+    if p is not None:
+        hole = _passage_on(p, p.hole, lo, res, shape)
+        centres = _passage_on(p, p.centres, lo, res, shape)
+    return FloorMap(elevation, ceiling, np.full(shape, -1.0), lo.copy(), res, hole, centres)
 
 
 def build_cspace(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = None,
@@ -168,10 +220,11 @@ def build_cspace(snaps: list[LayerSnapshot], cfg: MapPlanningConfig | None = Non
     """The configuration space of a map snapshot (see :func:`floor_maps`). With ``heights_up_m``
     (the lowest and highest height, m up, a query must reach) on one floor, only that floor, with
     its flight band narrowed to those heights -+ ``vertical_slack_m`` (never wider than the
-    configured band): paths stay level instead of wandering through the whole band.
+    configured band): paths stay level instead of wandering through the whole band; above the
+    top layer's slab, a provisional floor (:func:`floor_maps`).
     ``extra_margin_m`` is added to the obstacle clearance (``planning_margin_m``: the search space)."""
     cfg = cfg or MapPlanningConfig()
-    floors = floor_maps(snaps, cfg, cover_xy_m)
+    floors = floor_maps(snaps, cfg, cover_xy_m, None if heights_up_m is None else max(heights_up_m))
     cs_cfg = cfg.cspace
     if extra_margin_m > 0:
         cs_cfg = cs_cfg.model_copy(update={"margin_m": cs_cfg.margin_m + float(extra_margin_m)})

@@ -23,9 +23,16 @@ many beams that saw the slab there); the hole mask is closed morphologically ove
 ``min_cells`` cells are dropped. The beams that went through a slab and landed within
 ``tolerance_m`` of a lower floor mark that floor's *foot* cells (the area under a passage).
 
-Beam evidence is kept per map layer id (the layer elevations known when it was measured: a
-layer opened later gets only what is measured from then on; no closed counts are kept for the
-lowest floor, which has no passage to vote on); the pipeline hands over every
+Beam evidence is kept per map layer id (the layer elevations known when it was measured; no
+closed counts are kept for the lowest floor, which has no passage to vote on). The floor above
+the top layer has no layer yet (a first climb): the up beams over the top floor give its ceiling
+(:meth:`PassageMap.ceiling`: the most frequent end height, the underside of the slab above), and
+those that went more than ``through_m`` past it (or ended on it: closed) are kept by the top
+layer's id (:attr:`PassageMap.pending`, :meth:`PassageMap.above_top` for the planner's provisional
+floor) and handed to the layer of the floor above when it opens within ``through_m`` over that
+underside. A cell the up beams saw through with no slab seen within ``vehicle_radius_m`` is a
+passage centre too (the vehicle's centre may rise there; across the narrow up fan the slab is
+unknown, and unknown space is the planner's to judge); the pipeline hands over every
 ``every_n_scans``-th scan (:meth:`PassageMap.update_scan`). The vehicle's track is kept as is
 and crossed with the layers' *current* elevations at :meth:`PassageMap.snapshot`, so a floor
 whose elevation is refined later (a provisional slab underside fixed once its surface is seen)
@@ -53,7 +60,10 @@ from floorhop.laser_head import LaserHead
 log = logging.getLogger(__name__)
 
 _CHUNK = 32  # cells: the evidence grids grow by whole chunks
-OPEN, CLOSED, FOOT = 0, 1, 2
+OPEN, CLOSED, FOOT, UP = 0, 1, 2, 3  # UP: the open beams that were up beams (seen through from below)
+_N_CHANNELS = 4
+_CEILING_BIN_M = 0.05  # the histogram of up-beam end heights above the top floor
+_CEILING_MAX_M = 15.0
 
 
 class PassageConfig(Section):
@@ -72,6 +82,7 @@ class PassageConfig(Section):
     track_step_m: float = param(0.05, "the vehicle's track keeps a point every this much of motion", "m", ge=0.005, le=1.0)
     track_max_gap_m: float = param(0.5, "consecutive track points farther apart than this are a jump (a reset, a relocalisation), not a crossing", "m", ge=0.01)
     max_track_points: int = param(200_000, "the track keeps at most this many points (the oldest dropped)", "", ge=100)
+    ceiling_min_beams: int = param(200, "up beams over the top floor before its ceiling (the slab above, no layer yet) is estimated", "", ge=1)
 
 
 @dataclass
@@ -148,7 +159,7 @@ class _Counts:
     def __init__(self, res: float):
         self.res = res
         self.origin = np.zeros(2)
-        self.n = np.zeros((3, 0, 0), np.int32)
+        self.n = np.zeros((_N_CHANNELS, 0, 0), np.int32)
 
     def add(self, channel: int, xy: np.ndarray) -> None:
         if len(xy) == 0:
@@ -167,11 +178,21 @@ class _Counts:
         new_lo = (np.floor(lo / res / _CHUNK) * _CHUNK) * res
         new_hi = (np.floor(hi / res / _CHUNK) + 1) * _CHUNK * res
         cols, rows = (int(round(v)) for v in (new_hi - new_lo) / res)
-        n = np.zeros((3, rows, cols), np.int32)
+        n = np.zeros((_N_CHANNELS, rows, cols), np.int32)
         if self.n.shape[1]:
             c0, r0 = (int(round(v)) for v in (self.origin - new_lo) / res)
             n[:, r0:r0 + self.n.shape[1], c0:c0 + self.n.shape[2]] = self.n
         self.n, self.origin = n, new_lo
+
+    def merge(self, other: "_Counts") -> None:
+        """Add another grid's counts (same cell size) into this one."""
+        if not other.n.shape[1]:
+            return
+        res = self.res
+        ext = other.origin + np.array(other.n.shape[:0:-1]) * res
+        self._ensure(other.origin + 0.5 * res, ext - 0.5 * res)
+        c0, r0 = (int(round(v)) for v in (other.origin - self.origin) / res)
+        self.n[:, r0:r0 + other.n.shape[1], c0:c0 + other.n.shape[2]] += other.n
 
 
 class PassageMap:
@@ -186,6 +207,10 @@ class PassageMap:
         self.beams_used = {"open": 0, "closed": 0, "foot": 0}
         self._mirrors: tuple[int, MirrorBeams] | None = None
         self._scans = 0
+        # the slab over the top floor before its layer exists: up-beam end heights above that
+        # floor (histogram, by its layer id) and the beams that went through it (by the same id)
+        self.ceiling_hist: dict[int, np.ndarray] = {}
+        self.pending: dict[int, _Counts] = {}
 
     # ------------------------------------------------------------------ evidence
     def update(self, beams: MirrorSegments, pose_xy_psi: np.ndarray, z_m: float,
@@ -201,6 +226,7 @@ class PassageMap:
         got = {"open": 0, "closed": 0, "foot": 0}
         if len(beams.down) == 0 or not floors:
             return got
+        self._merge_pending(floors)
         c, s = math.cos(pose[2]), math.sin(pose[2])
         rot = np.array([[c, s], [-s, c]])
 
@@ -224,7 +250,9 @@ class PassageMap:
             grid = self.counts.setdefault(int(lid), _Counts(cfg.resolution_m))
             if any_open:
                 f = ((z0[opened] - e) / (z0[opened] - z1[opened]))[:, None]
-                grid.add(OPEN, xy0[opened] + f * (xy1[opened] - xy0[opened]))
+                at = xy0[opened] + f * (xy1[opened] - xy0[opened])
+                grid.add(OPEN, at)
+                grid.add(UP, at[~down[opened]])
                 got["open"] += int(opened.sum())
                 landed = opened & down
                 for lid2, e2 in floors:  # the foot: through this slab onto a lower floor
@@ -235,9 +263,73 @@ class PassageMap:
             if closed.any():
                 grid.add(CLOSED, xy1[closed])
                 got["closed"] += int(closed.sum())
+        self._over_top(xy0, z0, xy1, z1, down, floors, got)
         for k in got:
             self.beams_used[k] += got[k]
         return got
+
+    def _over_top(self, xy0, z0, xy1, z1, down, floors, got) -> None:
+        """The up beams from over the top floor: the histogram of their end heights (its ceiling,
+        the underside of the slab above, see :meth:`ceiling`) and, once that is known, the beams
+        that went through that slab (ended more than ``through_m`` above it) or hit it (within
+        ``tolerance_m``), kept in :attr:`pending` until the floor above gets its layer."""
+        cfg = self.cfg
+        top, e = max(floors, key=lambda f: f[1])
+        up = ~down & (z0 > e + cfg.tolerance_m)
+        if not up.any():
+            return
+        h = self.ceiling_hist.setdefault(int(top), np.zeros(int(round(_CEILING_MAX_M / _CEILING_BIN_M)), np.int64))
+        b = np.floor((z1[up] - e) / _CEILING_BIN_M).astype(np.int64)
+        np.add.at(h, b[(b >= 0) & (b < len(h))], 1)
+        c = self.ceiling(int(top), float(e))
+        if c is None:
+            return
+        tol, thr = cfg.tolerance_m, cfg.through_m
+        below = up & (z0 < c - thr)
+        opened, closed = below & (z1 > c + thr), below & (np.abs(z1 - c) <= tol)
+        if not (opened.any() or closed.any()):
+            return
+        grid = self.pending.setdefault(int(top), _Counts(cfg.resolution_m))
+        if opened.any():
+            f = ((z0[opened] - c) / (z0[opened] - z1[opened]))[:, None]
+            at = xy0[opened] + f * (xy1[opened] - xy0[opened])
+            grid.add(OPEN, at)
+            grid.add(UP, at)
+            got["open"] += int(opened.sum())
+        if closed.any():
+            grid.add(CLOSED, xy1[closed])
+            got["closed"] += int(closed.sum())
+
+    def ceiling(self, layer_id: int, elevation_m: float) -> float | None:
+        """The ceiling over a floor (elevation m up) as its up beams saw it: the most frequent
+        end height (0.15 m window) of the up beams measured over it; None before
+        ``ceiling_min_beams`` of them."""
+        h = self.ceiling_hist.get(int(layer_id))
+        if h is None or h.sum() < self.cfg.ceiling_min_beams:
+            return None
+        k = int(np.argmax(np.convolve(h, np.ones(3), mode="same")))
+        lo, hi = max(0, k - 1), min(len(h), k + 2)
+        w = h[lo:hi].astype(float)
+        return float(elevation_m + ((np.arange(lo, hi) + 0.5) * w).sum() / w.sum() * _CEILING_BIN_M)
+
+    def _merge_pending(self, floors: Sequence[tuple[int, float]]) -> None:
+        """The evidence kept for the slab over a floor goes to the layer of the floor above once
+        it exists (its elevation within ``through_m`` over that slab's underside)."""
+        if not self.pending:
+            return
+        elev = {int(l): float(e) for l, e in floors}
+        for lid in list(self.pending):
+            if lid not in elev:
+                continue
+            c = self.ceiling(lid, elev[lid])
+            if c is None:
+                continue
+            tol = self.cfg.tolerance_m
+            for l2, e2 in elev.items():
+                if l2 != lid and c - tol <= e2 <= c + self.cfg.through_m + tol:
+                    self.counts.setdefault(l2, _Counts(self.cfg.resolution_m)).merge(self.pending.pop(lid))
+                    log.info("passage evidence of the slab over layer %d (underside %.2f m) handed to layer %d", lid, c, l2)
+                    break
 
     def update_scan(self, head: LaserHead, ranges_m: np.ndarray, roll_rad, pitch_rad, pose_xy_psi: np.ndarray,
                     z_m: float, layers: Iterable, range_min_m: float = 0.1, range_max_m: float = 30.0) -> dict:
@@ -282,6 +374,7 @@ class PassageMap:
         """The learnt passage of every floor that has a floor below it (``floors``:
         ``[(layer_id, elevation_m), ...]``, current elevations), by layer id; floors with nothing
         learnt are left out."""
+        self._merge_pending(floors)
         out = {}
         elev = [e for _, e in floors]
         for lid, e in floors:
@@ -292,12 +385,26 @@ class PassageMap:
                 out[int(lid)] = p
         return out
 
+    def above_top(self, floors: Sequence[tuple[int, float]]) -> tuple[float, PassageLayer | None] | None:
+        """The slab over the top floor of ``floors`` (``[(layer_id, elevation_m), ...]``) while
+        the floor above has no layer: ``(elevation of its underside m up, its learnt passage or
+        None)``; None while that ceiling is not known (:meth:`ceiling`) or with no floors."""
+        if not floors:
+            return None
+        self._merge_pending(floors)
+        top, e = max(floors, key=lambda f: f[1])
+        c = self.ceiling(int(top), float(e))
+        if c is None:
+            return None
+        return c, self._build(-1, self.pending.get(int(top)), self.crossings(c))
+
     def layer(self, layer_id: int, elevation_m: float) -> PassageLayer | None:
         """The passage of one floor (its current elevation); None when nothing was learnt."""
+        return self._build(int(layer_id), self.counts.get(layer_id), self.crossings(elevation_m))
+
+    def _build(self, layer_id: int, grid: "_Counts | None", cross: np.ndarray) -> PassageLayer | None:
         cfg = self.cfg
         res = cfg.resolution_m
-        grid = self.counts.get(layer_id)
-        cross = self.crossings(elevation_m)
         if (grid is None or not grid.n[OPEN].any() and not grid.n[FOOT].any()) and len(cross) == 0:
             return None
         # extent: the evidence grid and the discs around the crossings
@@ -312,22 +419,27 @@ class PassageMap:
         lo = np.floor(np.min(los, axis=0) / res) * res
         hi = np.ceil(np.max(his, axis=0) / res) * res
         cols, rows = (int(round(v)) for v in (hi - lo) / res)
-        counts = np.zeros((3, rows, cols), np.int32)
+        counts = np.zeros((_N_CHANNELS, rows, cols), np.int32)
         if grid is not None and grid.n.shape[1]:
             c0, r0 = (int(round(v)) for v in (grid.origin - lo) / res)
             counts[:, r0:r0 + grid.n.shape[1], c0:c0 + grid.n.shape[2]] = grid.n
-        op, cl, ft = counts
-        hole = (op >= cfg.min_open_hits) & (op > cfg.closed_weight * cl)
-        hole = _clean(hole, cfg.fill_m / res, cfg.min_cells)
+        op, cl, ft, up = counts
+        raw = (op >= cfg.min_open_hits) & (op > cfg.closed_weight * cl)
+        hole = _clean(raw, cfg.fill_m / res, cfg.min_cells)
         foot = _clean(ft >= cfg.min_open_hits, cfg.fill_m / res, cfg.min_cells)
         centres = np.zeros((rows, cols), bool)
+        seen = _clean((up >= cfg.min_open_hits) & (up > cfg.closed_weight * cl), cfg.fill_m / res, cfg.min_cells)
+        if seen.any():  # seen through from below, no slab within the vehicle's radius: its centre may rise there
+            slab = (cl >= cfg.min_open_hits) & ~raw
+            dist = cv2.distanceTransform(np.where(slab, 0, 255).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * res
+            centres |= seen & (dist > cfg.vehicle_radius_m)
         if len(cross):
             centre_xy = lo + (np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), axis=-1) + 0.5) * res
             d2 = np.full((rows, cols), np.inf)
             for q in cross:  # few: one or two per climb
                 d2 = np.minimum(d2, ((centre_xy - q) ** 2).sum(axis=-1))
             hole |= d2 <= cfg.vehicle_radius_m ** 2
-            centres = d2 <= max(cfg.centre_radius_m, 0.5 * res) ** 2
+            centres |= d2 <= max(cfg.centre_radius_m, 0.5 * res) ** 2
         return PassageLayer(layer_id, lo, res, hole, centres, foot)
 
 
