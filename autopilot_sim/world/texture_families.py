@@ -32,7 +32,7 @@ def _plain(key, var, u, v):
 def _noise(key, var, u, v):
     scale = 0.28 + 0.05 * var
     n = 0.65 * _value_noise(key, u / scale, v / scale) + 0.35 * _value_noise(key + 1, u / (scale * 0.35), v / (scale * 0.35))
-    level = np.clip(np.floor((n - 0.2) * 6.0), 0, 3)
+    level = np.minimum(np.maximum(np.floor((n - 0.2) * 6.0), 0), 3)
     return 45.0 + 62.0 * level
 
 
@@ -83,7 +83,7 @@ def _glyphs(key, gu, gv, n_chars, cell):
     char, col = cu // 4, cu % 4  # 3 bit columns + 1 column of spacing
     inside = (gu >= 0) & (gv >= 0) & (char < n_chars) & (col < 3) & (cv < 5)
     bits = _hash(key, char)
-    bit = (bits >> (np.clip(cv, 0, 4) * 3 + np.clip(col, 0, 2)).astype(np.uint64)) & np.uint64(1)
+    bit = (bits >> (np.minimum(np.maximum(cv, 0), 4) * 3 + np.minimum(col, 2)).astype(np.uint64)) & np.uint64(1)
     return inside & (bit == 1)
 
 

@@ -6,12 +6,19 @@ Texel size ``TEXEL_M`` (1 cm, about a camera pixel at 2 m); texel ``(i, j)`` cov
 ``u`` in ``[i, i + 1) * TEXEL_M`` and ``v`` likewise, and holds the procedural grey level at its
 centre. Tiles are ``TILE`` x ``TILE`` texels, per (seed, texture index); each (seed, index) has a
 dense page table (tile -> pool slot, -1 when not computed) over the tiles seen so far, grown as
-needed. A tile is computed once it has been sampled ``MIN_SAMPLES`` times (counted over calls,
-so computing it costs at most ``TILE**2 / MIN_SAMPLES`` evaluations per sample); until then its
+needed. A tile is computed once it has been sampled ``MIN_SAMPLES`` times (``GRID_MIN_SAMPLES``
+with grid evaluation, below; counted over calls, so computing it costs at most
+``TILE**2 / MIN_SAMPLES`` evaluations per sample); until then its
 samples are evaluated directly at their texel centres: a far, grazing surface (a pixel per tile)
 is not worth a tile on first sight, only once a camera keeps seeing it. When the pool would
 exceed ``max_texels`` it is emptied and refilled from scratch. The values do not depend on what
 is cached: the same inputs always give the same output.
+
+With ``grid=True`` the evaluation broadcasts: new tiles are evaluated in one call with ``u_m`` of
+shape (T, TILE, 1) and ``v_m`` of shape (T, 1, TILE) (the texel centres of each tile's rows and
+columns), so that whatever depends on ``u`` or ``v`` alone (and the hash chains' first rounds) is
+computed on TILE values per tile instead of TILE**2; each texel's value is the same (elementwise
+arithmetic on the same operands), 2-2.5 times cheaper for the catalogue's families.
 """
 
 from __future__ import annotations
@@ -23,10 +30,21 @@ import numpy as np
 TEXEL_M = 0.01
 TILE = 16  # texels per tile side (a power of two)
 MIN_SAMPLES = 64  # samples (over calls) that make a tile worth computing: at most 4 evaluations per sample
+# grid evaluation: a tile's texel costs 2.5-3 times less than a scattered point, and a call of a
+# family costs as much as a few thousand texels of a grid on a loaded machine (met once per
+# texture and frame whatever the number of new tiles): tiles are computed from GRID_MIN_SAMPLES
+# samples, and when some are, up to PROMOTE_TILES other sampled tiles with them (instead of their
+# samples evaluated in a call of their own). Measured on recorded flights (bench_sensors' flight,
+# interleaved with the point cache of before, 64 samples a tile): the first-seen lookup 4.1-4.3 ->
+# 3.0-3.2 ms per frame (two_floor_loops), 3.0 -> 2.6 (lab), for 1.0-1.8 times as many tiles
+GRID_MIN_SAMPLES = 8
+PROMOTE_TILES = 64
 _SHIFT = TILE.bit_length() - 1
 _MASK = TILE - 1
 
-# evaluate(texture index, u_m (K,), v_m (K,), seed) -> uint8 grey levels (K,)
+# evaluate(texture index, u_m (K,), v_m (K,), seed) -> uint8 grey levels (K,); with grid=True,
+# also (texture index, u_m (T, TILE, 1), v_m (T, 1, TILE), seed) -> uint8 (T * TILE * TILE,)
+# (or any shape of that size), tile by tile, row (u) major
 Evaluate = Callable[[int, np.ndarray, np.ndarray, int], np.ndarray]
 
 
@@ -59,8 +77,11 @@ class _Pages:
 class TextureTiles:
     """Texel-lattice sampler of ``evaluate`` with a bounded tile cache (see module docstring)."""
 
-    def __init__(self, evaluate: Evaluate, max_texels: int = 64 * 2**20):
+    def __init__(self, evaluate: Evaluate, max_texels: int = 64 * 2**20, grid: bool = False):
         self._evaluate = evaluate
+        self.grid = bool(grid)  # evaluate broadcasts (see module docstring)
+        self.promote_tiles = PROMOTE_TILES
+        self.min_samples = GRID_MIN_SAMPLES if self.grid else MIN_SAMPLES
         self.max_tiles = max(1, int(max_texels) // (TILE * TILE))
         self.clear()
 
@@ -103,11 +124,14 @@ class TextureTiles:
             if size <= 4 * len(pm) + 4096:
                 seen = np.bincount(pm, minlength=size)
                 pages.count += seen.astype(np.int32)
-                hot = np.flatnonzero((seen > 0) & (pages.count >= MIN_SAMPLES))
+                touched = np.flatnonzero(seen)
             else:
-                u, c = np.unique(pm, return_counts=True)
-                pages.count[u] += c.astype(np.int32)
-                hot = u[pages.count.take(u) >= MIN_SAMPLES]
+                touched, c = np.unique(pm, return_counts=True)
+                pages.count[touched] += c.astype(np.int32)
+            is_hot = pages.count.take(touched) >= self.min_samples
+            hot = touched[is_hot]
+            if self.grid and len(hot) and len(touched) - len(hot) <= self.promote_tiles:
+                hot = touched  # a few cold tiles: computed too, cheaper than one more call
             if len(hot):
                 if self._used + len(hot) > self.max_tiles:
                     if self._used:
@@ -118,14 +142,21 @@ class TextureTiles:
                 at = np.minimum(np.searchsorted(hot, pm), len(hot) - 1)
                 cold = hot.take(at) != pm
                 direct = miss[cold]
-                # the new tiles' texels and the other misses in one evaluation (a call costs
-                # as much as a few hundred points)
-                tu_m, tv_m = self._tile_coords(pages, hot, texel)
                 du_m, dv_m = (iu.take(direct) + 0.5) * texel, (iv.take(direct) + 0.5) * texel
-                vals = self._evaluate(index, np.concatenate([tu_m, du_m]), np.concatenate([tv_m, dv_m]), seed)
-                vals = np.asarray(vals, dtype=np.uint8)
-                pages.table.ravel()[hot] = self._store(vals[:len(tu_m)], len(hot))
-                direct_grey = vals[len(tu_m):]
+                if self.grid:  # the new tiles on their row x column grids, the other misses apart
+                    tu_m, tv_m = self._tile_axes(pages, hot, texel)
+                    tile_grey = np.asarray(self._evaluate(index, tu_m, tv_m, seed), dtype=np.uint8)
+                    if len(direct):
+                        direct_grey = self._evaluate(index, du_m, dv_m, seed)
+                    else:
+                        direct_grey = np.zeros(0, dtype=np.uint8)
+                else:  # the new tiles' texels and the other misses in one evaluation (a call
+                    # costs as much as a few hundred points)
+                    tu_m, tv_m = self._tile_coords(pages, hot, texel)
+                    vals = self._evaluate(index, np.concatenate([tu_m, du_m]), np.concatenate([tv_m, dv_m]), seed)
+                    vals = np.asarray(vals, dtype=np.uint8)
+                    tile_grey, direct_grey = vals[:len(tu_m)], vals[len(tu_m):]
+                pages.table.ravel()[hot] = self._store(tile_grey, len(hot))
                 slot[miss] = pages.table.take(pm)
                 slot[direct] = 0
             elif len(miss):  # tiles not worth computing: the procedural value at the texel centre
@@ -153,6 +184,19 @@ class TextureTiles:
         iu = (tu[:, None] << _SHIFT) + (k >> _SHIFT)[None, :]
         iv = (tv[:, None] << _SHIFT) + (k & _MASK)[None, :]
         return ((iu + 0.5) * texel).ravel(), ((iv + 0.5) * texel).ravel()
+
+    @staticmethod
+    def _tile_axes(pages: _Pages, missing: np.ndarray, texel: float) -> tuple[np.ndarray, np.ndarray]:
+        """Texel centres of the tiles at flat page positions ``missing``: u (m) of each tile's rows
+        (T, TILE, 1) and v (m) of its columns (T, 1, TILE); broadcast together, the values of
+        :meth:`_tile_coords` (the same integer texel indices, the same float64 arithmetic)."""
+        nv = pages.table.shape[1]
+        tu = (missing // nv + pages.tu0).astype(np.int64)
+        tv = (missing % nv + pages.tv0).astype(np.int64)
+        k = np.arange(TILE, dtype=np.int64)
+        iu = (tu[:, None] << _SHIFT) + k[None, :]
+        iv = (tv[:, None] << _SHIFT) + k[None, :]
+        return ((iu + 0.5) * texel)[:, :, None], ((iv + 0.5) * texel)[:, None, :]
 
     def _store(self, grey: np.ndarray, n: int) -> np.ndarray:
         """Keep ``n`` computed tiles (grey levels tile by tile); returns their pool slots."""

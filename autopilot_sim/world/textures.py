@@ -11,7 +11,11 @@ coordinates. :func:`texture_intensity`, used for rendering, is the same texture 
 lattice (each texel holds the procedural value at its centre), looked up in tiles computed on
 demand and cached per (seed, index) (:mod:`.texture_tiles`): a camera frame costs one byte
 lookup per pixel where the tiles it sees exist, and evaluates the rest (tiles are computed once
-sampled often enough; far, grazing surfaces stay procedural).
+sampled often enough; far, grazing surfaces stay procedural). New tiles are evaluated as grids
+(a tile's rows (T, 16, 1) against its columns (T, 1, 16), broadcast): the families are
+elementwise, so every texel gets the value it gets alone, and what depends on ``u`` or ``v``
+alone, and the hash chains of the value noise's lattice, are computed once per row, column or
+lattice point (:func:`.texture_hash.value_noise`, :func:`.texture_hash.unit`).
 
 The catalogue (:data:`TEXTURE_NAMES`) is fixed; building files name textures from it (or give the
 index). Families:
@@ -103,10 +107,18 @@ def _check(name: str, texture_index, u_m, v_m) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _family_grey(index: int, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
-    """Procedural grey level (uint8) of one catalogue index at coordinates (m)."""
+    """Procedural grey level (uint8, flat) of one catalogue index at coordinates (m): ``u`` and
+    ``v`` (K,), or any two broadcastable arrays (e.g. a tile's rows (T, 16, 1) and columns
+    (T, 1, 16); the families are elementwise, so each point gets the value it gets alone), the
+    result raveled in C order of the broadcast shape."""
     key = hash32(int(seed), int(index))
     val = FAMILY_FUNCS[int(_KIND[index])](key, int(_VARIANT[index]), u, v)
-    return np.clip(np.asarray(val, dtype=np.float32), 0.0, 255.0).astype(np.uint8)
+    val = np.array(val, dtype=np.float32)  # a copy: clipped in place (np.clip's wrapper costs
+    np.maximum(val, np.float32(0.0), out=val)  # as much as a few thousand points; the same values)
+    np.minimum(val, np.float32(255.0), out=val)
+    grey = val.astype(np.uint8)
+    shape = np.broadcast_shapes(np.shape(u), np.shape(v))
+    return (grey if grey.shape == shape else np.broadcast_to(grey, shape)).ravel()
 
 
 def procedural_intensity(texture_index, u_m, v_m, seed: int) -> np.ndarray:
@@ -123,7 +135,7 @@ def procedural_intensity(texture_index, u_m, v_m, seed: int) -> np.ndarray:
     return out
 
 
-_TILES = TextureTiles(_family_grey)  # a cache only: the values do not depend on it
+_TILES = TextureTiles(_family_grey, grid=True)  # a cache only: the values do not depend on it
 
 
 def texture_intensity(texture_index, u_m, v_m, seed: int) -> np.ndarray:

@@ -80,3 +80,109 @@ def test_textures_raise_no_warnings():
         warnings.simplefilter("error")
         texture_intensity(idx, rng.uniform(-5, 5, 3000), rng.uniform(0, 3, 3000), 2**31 + 17)
         procedural_intensity(idx, rng.uniform(-5, 5, 3000), rng.uniform(0, 3, 3000), 4)
+
+
+# ---- grid evaluation (tiles as row x column grids): the same values as point by point --------
+
+from autopilot_sim.world import textures  # noqa: E402
+from autopilot_sim.world.texture_hash import unit, value_noise  # noqa: E402
+from autopilot_sim.world.textures import _family_grey  # noqa: E402
+
+
+def grid_pages(rng, n):
+    """A page table over tiles around random places (negative and far coordinates too) and n of
+    its pages."""
+    from autopilot_sim.world.texture_tiles import _Pages
+    tu0, tv0 = int(rng.integers(-4000, 4000)), int(rng.integers(-50, 300))
+    pages = _Pages(tu0, tu0 + 40, tv0, tv0 + 12)
+    return pages, np.sort(rng.choice(pages.table.size, n, replace=False))
+
+
+def test_grid_evaluation_of_every_texture_equals_point_evaluation():
+    rng = np.random.default_rng(21)
+    for index in range(len(TEXTURE_NAMES)):
+        pages, hot = grid_pages(rng, 5)
+        u_flat, v_flat = TextureTiles._tile_coords(pages, hot, TEXEL_M)
+        u_rows, v_cols = TextureTiles._tile_axes(pages, hot, TEXEL_M)
+        assert u_rows.shape == (5, 16, 1) and v_cols.shape == (5, 1, 16)
+        assert np.array_equal(np.broadcast_to(u_rows, (5, 16, 16)).ravel(), u_flat)
+        assert np.array_equal(np.broadcast_to(v_cols, (5, 16, 16)).ravel(), v_flat)
+        grid = _family_grey(index, u_rows, v_cols, 9)
+        assert grid.shape == (5 * 256,) and grid.dtype == np.uint8
+        ref = procedural_intensity(np.full(len(u_flat), index), u_flat, v_flat, 9)
+        assert np.array_equal(grid, ref), TEXTURE_NAMES[index]
+        assert np.array_equal(_family_grey(index, u_flat, v_flat, 9), ref)
+
+
+@pytest.mark.parametrize("scale", [0.01, 0.03, 0.05, 0.16, 0.35, 2.0])
+def test_grid_value_noise_and_unit_equal_point_values(scale):
+    """The lattice-gathered corners (small lattices) and the fallback (fine scales) give the
+    values of the point-by-point hashes, at negative and far coordinates too."""
+    rng = np.random.default_rng(int(scale * 100))
+    x = (rng.integers(-10**6, 10**6, 7)[:, None] + np.arange(16)[None, :] * 0.01 / scale)[:, :, None]
+    y = (rng.integers(-10**3, 10**3, 7)[:, None] + np.arange(16)[None, :] * 0.01 / scale)[:, None, :]
+    xf, yf = np.broadcast_to(x, (7, 16, 16)).ravel(), np.broadcast_to(y, (7, 16, 16)).ravel()
+    assert np.array_equal(value_noise(12345, x, y).ravel(), value_noise(12345, xf, yf))
+    got = unit(77, np.floor(x), np.floor(y))
+    assert np.array_equal(np.broadcast_to(got, (7, 16, 16)).ravel(), unit(77, np.floor(xf), np.floor(yf)))
+
+
+def test_grid_tiles_give_the_values_of_point_tiles_call_after_call():
+    """A grid-evaluating cache (fewer samples make a tile, cold tiles promoted) and the point
+    cache of before, over the same sequence of calls, small and big caches: the same values."""
+    def evaluate(index, u, v, seed):
+        return procedural_intensity(np.full(len(u), index), u, v, seed)
+
+    grid, grid_small = TextureTiles(_family_grey, grid=True), TextureTiles(_family_grey, max_texels=256 * 30, grid=True)
+    flat = TextureTiles(evaluate)
+    assert grid.min_samples < flat.min_samples
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        k = int(rng.integers(len(TEXTURE_NAMES)))
+        u0, v0 = rng.uniform(-40, 40, 2)
+        n = int(rng.integers(1, 2500))
+        spread = rng.uniform(0.05, 3.0)
+        u, v = u0 + rng.uniform(0, spread, n), v0 + rng.uniform(0, spread, n)
+        a, b, c = grid.sample(k, 5, u, v), grid_small.sample(k, 5, u, v), flat.sample(k, 5, u, v)
+        assert np.array_equal(a, c) and np.array_equal(b, c)
+        assert grid_small.tiles_cached <= grid_small.max_tiles
+    assert grid.tiles_cached > flat.tiles_cached  # grids made more tiles from the same samples
+
+
+def test_camera_frames_are_those_of_point_tiles_and_of_the_texel_centres():
+    """Frames along a short turning flight (tiles met for the first time, then again), rendered
+    with the grid tiles, with the point tiles of before (64 samples a tile, one evaluation for
+    tiles and misses) and with the procedural textures at the texel centres: identical."""
+    import math
+
+    from autopilot_sim.sensors.camera import Camera
+    from autopilot_sim.sensors.config import CameraConfig
+    from autopilot_sim.world.building_file import load_building
+    from autopilot_sim.world.raycast import Raycaster
+    from floorhop.geometry import euler_to_rot
+
+    b = load_building("lab")
+    caster, cfg = Raycaster(b), CameraConfig()
+    point_tiles = TextureTiles(lambda i, u, v, s: procedural_intensity(np.full(len(u), i), u, v, s))
+    assert not point_tiles.grid and textures._TILES.grid
+
+    def point_fn(idx, u, v, seed):
+        out = np.zeros(len(idx), dtype=np.uint8)
+        for t in np.unique(idx[idx >= 0]):
+            sel = np.flatnonzero(idx == t)
+            out[sel] = point_tiles.sample(int(t), seed, u[sel], v[sel])
+        return out
+
+    def centre_fn(idx, u, v, seed):
+        return procedural_intensity(idx, centres(u), centres(v), seed)
+
+    textures._TILES.clear()
+    cams = [Camera(cfg, caster, fn, np.random.default_rng(4), texture_seed=b.seed)
+            for fn in (texture_intensity, point_fn, centre_fn)]
+    for k in range(8):
+        t = 0.1 * k
+        p, R = np.array([3.0 + 0.4 * t, 3.0, -1.2]), euler_to_rot(0.02, -0.03, 0.3 + 3.0 * t)
+        a, b_, c = (cam.render(t, p, R) for cam in cams)
+        assert np.array_equal(a, b_) and np.array_equal(a, c), k
+        assert a.std() > 10
+    assert textures._TILES.tiles_cached > 0

@@ -9,8 +9,10 @@ CDR encoding of LaserScan and Image, each beside a named baseline measured in th
   cast interleaved with the measured ones), the general ``cast``, the procedural textures
   evaluated per pixel and a ``naive render`` (pixel rays rebuilt each frame, float64 throughout,
   ``rays @ R.T`` on a transposed view); and ``Camera.render`` along a flight (1 m/s, 10 Hz),
-  where texture tiles are met for the first time, also with the unpainted path (run first, each
-  flight from an empty tile cache);
+  where texture tiles are met for the first time, against the same flight with the previous
+  texture tiles (evaluated point by point, 64 samples a tile) and with the unpainted path (three
+  cameras flown frame by frame, interleaved, each from an empty tile cache of its own; the frames
+  of the grid and point tiles are checked identical);
 - messages: ``floorhop.msgs`` (rosbags CDR) vs ``pickle`` and ``json`` of the same fields.
 
 Prints median wall-clock and CPU times (ms or us) as a markdown table, with the load average.
@@ -38,6 +40,7 @@ from autopilot_sim.world.camera_cast import cast_one_origin
 from autopilot_sim.world.ray_hits import Rays
 from autopilot_sim.world.raycast import Raycaster, _directions
 from autopilot_sim.world import textures
+from autopilot_sim.world.texture_tiles import TILE, TextureTiles
 from autopilot_sim.world.textures import procedural_intensity, texture_intensity
 from floorhop import msgs
 from floorhop.geometry import euler_to_rot
@@ -199,8 +202,10 @@ def bench_camera(building, caster, repeats: int) -> list[tuple[str, str, tuple[f
     # the naive baseline calls the real texture function on replayed hits: its own work is the rest
     naive = median_s(lambda: naive_render(cfg, Replay(), building.seed, rng, p, R), repeats)
     naive_own = (naive[0] - tex_t[0], naive[1] - tex_t[1])
-    flight_old = bench_flight(building, UnpaintedCaster(caster), cfg)
-    flight = bench_flight(building, caster, cfg)
+    grid_tiles = TextureTiles(textures._family_grey, grid=True)  # as textures._TILES
+    point_tiles = TextureTiles(textures._family_grey)  # the tiles of before: points, 64 samples a tile
+    (flight, flight_pt, flight_old), identical = bench_flight(
+        building, [(caster, grid_tiles), (caster, point_tiles), (UnpaintedCaster(caster), TextureTiles(textures._family_grey, grid=True))], cfg)
     return [
         (f"camera frame ({cfg.width_px}x{cfg.height_px}, {cfg.width_px * cfg.height_px} rays), still pose",
          "Camera.render total", ms(total)),
@@ -212,50 +217,69 @@ def bench_camera(building, caster, repeats: int) -> list[tuple[str, str, tuple[f
         ("", "baseline: Raycaster.cast (general path, interleaved)", ms(general)),
         ("", "baseline: procedural_intensity (per-pixel hashes)", ms(proc_t)),
         ("", "baseline: naive render's own work (rays per frame, float64, transposed matmul)", ms(naive_own)),
-        ("camera frames along a flight (turning 0.6 rad/s, 10 Hz, 150 frames)", "Camera.render", ms(flight[0])),
+        ("camera frames along a flight (turning 0.6 rad/s, 10 Hz, 150 frames, 3 cameras interleaved)",
+         f"Camera.render (grid-evaluated tiles, {flight[3]} tiles made, {flight[3] * TILE * TILE / 2**20:.1f} MB)",
+         ms(flight[0])),
         ("", "  of which texture_intensity (tiles met for the first time)", ms(flight[1])),
+        ("", f"baseline: Camera.render, point-evaluated tiles (the previous lookup, {flight_pt[3]} tiles; "
+             f"frames identical: {'yes' if identical else 'NO'})", ms(flight_pt[0])),
+        ("", "  of which texture_intensity", ms(flight_pt[1])),
         ("", "baseline: procedural_intensity", ms(flight[2])),
-        ("", "baseline: Camera.render, one-origin path without first-wall painting (same flight, run before)",
+        ("", "baseline: Camera.render, one-origin path without first-wall painting (grid tiles)",
          ms(flight_old[0])),
     ]
 
 
-def bench_flight(building, caster, cfg: CameraConfig):
+def bench_flight(building, configs, cfg: CameraConfig):
     """Median (wall, CPU) s of Camera.render, of its texture lookup and of the procedural textures
     on frames along a 15 s flight at the start spot (back and forth along the start heading, up to
-    3 m away, at most 0.75 m/s, turning at 0.6 rad/s, swaying), with an empty tile cache at the start."""
-    textures._TILES.clear()
+    3 m away, at most 0.75 m/s, turning at 0.6 rad/s, swaying), for each of ``configs`` (caster,
+    texture tile cache) flown together frame by frame (interleaved), each from an empty cache;
+    also the tiles each cache made and whether the frames of the first two configs were identical."""
     x0, y0, _, yaw_deg = building.start
     yaw0 = math.radians(yaw_deg)
-    renders, lookups, procs = [], [], []
-    seen = {}
+    saved = textures._TILES
+    runs = []
+    for caster, tiles in configs:
+        tiles.clear()
+        run = {"tiles": tiles, "renders": [], "lookups": [], "procs": [], "seen": {}}
 
-    def tex_fn(idx, u, v, seed):
-        c, t = time.process_time(), time.perf_counter()
-        out = texture_intensity(idx, u, v, seed)
-        lookups.append((time.perf_counter() - t, time.process_time() - c))
-        seen["hits"] = (idx, u, v, seed)
-        return out
+        def tex_fn(idx, u, v, seed, run=run):
+            c, t = time.process_time(), time.perf_counter()
+            out = texture_intensity(idx, u, v, seed)
+            run["lookups"].append((time.perf_counter() - t, time.process_time() - c))
+            run["seen"]["hits"] = (idx, u, v, seed)
+            return out
 
-    cam = Camera(cfg, caster, tex_fn, np.random.default_rng(1), texture_seed=building.seed)
-    for k in range(150):
-        t = k / 10.0
-        yaw = yaw0 + 0.6 * t
-        a = 1.5 * (1.0 - math.cos(0.5 * t))
-        p = np.array([x0 + a * math.cos(yaw0), y0 + a * math.sin(yaw0), -1.2])
-        R = euler_to_rot(0.02 * math.sin(t), 0.03 * math.cos(t), yaw)
-        c, w = time.process_time(), time.perf_counter()
-        cam.render(t, p, R)
-        renders.append((time.perf_counter() - w, time.process_time() - c))
-        if k % 10 == 0:
-            c, w = time.process_time(), time.perf_counter()
-            procedural_intensity(*seen["hits"])
-            procs.append((time.perf_counter() - w, time.process_time() - c))
+        run["cam"] = Camera(cfg, caster, tex_fn, np.random.default_rng(1), texture_seed=building.seed)
+        runs.append(run)
+    identical = True
+    try:
+        for k in range(150):
+            t = k / 10.0
+            yaw = yaw0 + 0.6 * t
+            a = 1.5 * (1.0 - math.cos(0.5 * t))
+            p = np.array([x0 + a * math.cos(yaw0), y0 + a * math.sin(yaw0), -1.2])
+            R = euler_to_rot(0.02 * math.sin(t), 0.03 * math.cos(t), yaw)
+            frames = {}
+            for j in (range(len(runs)) if k % 2 else range(len(runs) - 1, -1, -1)):  # alternate the order
+                run = runs[j]
+                textures._TILES = run["tiles"]
+                c, w = time.process_time(), time.perf_counter()
+                frames[j] = run["cam"].render(t, p, R)
+                run["renders"].append((time.perf_counter() - w, time.process_time() - c))
+                if k % 10 == 0:
+                    c, w = time.process_time(), time.perf_counter()
+                    procedural_intensity(*run["seen"]["hits"])
+                    run["procs"].append((time.perf_counter() - w, time.process_time() - c))
+            identical &= bool(np.array_equal(frames[0], frames[1]))  # the same caster, two tile caches
+    finally:
+        textures._TILES = saved
 
     def med(xs):
         return statistics.median(x[0] for x in xs), statistics.median(x[1] for x in xs)
 
-    return med(renders), med(lookups), med(procs)
+    return [(med(r["renders"]), med(r["lookups"]), med(r["procs"]), r["tiles"].tiles_cached) for r in runs], identical
 
 
 def laser_fields(s):
