@@ -10,7 +10,16 @@ window is searched as a grid of tiles, so besides the best pose we also get the 
 other tile: the *second-best distinct peak*. Acceptance (all must hold): normalised score above
 ``min_score``, refined overlap (mean likelihood of the end points) above ``min_overlap``, enough
 points, the second distinct peak clearly below the best (``max_second_ratio``), and the
-correction within the graph's uncertainty. An accepted match gives a loop constraint (relative
+correction within the graph's uncertainty.
+
+Cost (issue 6): the local maps are sums of keyframe scans ray-traced once each
+(:mod:`companion.slam.scan_raster`, ``raster_cache_keyframes``), and the tiles are searched by
+branch and bound over rotation and translation (:mod:`companion.slam.multires_matcher`,
+``multires_search``) with thresholds: only tile bests that can pass ``min_score`` or make the
+best ambiguous are looked for. The decision and the accepted pose are those of the per-tile
+exhaustive search (``multires_search: false``, ``raster_cache_keyframes: 0``: the reference).
+
+An accepted match gives a loop constraint (relative
 pose of the new keyframe in the old one's frame, with covariance) for
 :class:`companion.slam.pose_graph.PoseGraph`.
 
@@ -65,6 +74,10 @@ class LoopClosureConfig(Section):
     cov_floor_theta_rad: float = param(0.01, "... and this sigma on the heading", unit="rad", ge=0.0)
     odom_cov_floor_xy_m: float = param(0.01, "odometry edge covariance floor (sigma, x and y)", unit="m", ge=1e-6)
     odom_cov_floor_theta_rad: float = param(0.003, "odometry edge covariance floor (sigma, heading)", unit="rad", ge=1e-7)
+    raster_cache_keyframes: int = param(200, "local maps summed from keyframe scans ray-traced once (this many kept; "
+                                        "companion.slam.scan_raster); 0: every local map ray-traced afresh", ge=0)
+    multires_search: bool = param(True, "verification search: branch and bound over rotation and translation with thresholds "
+                                  "(companion.slam.multires_matcher; the same acceptance as the per-tile exhaustive search)")
 
 
 @dataclass
@@ -108,6 +121,11 @@ class LoopClosureVerifier:
         n = max(int(math.ceil((cfg.window_xy_m - cfg.tile_xy_m) / (2 * cfg.tile_xy_m))), 0)
         offs = np.arange(-n, n + 1) * 2 * cfg.tile_xy_m
         self._tiles = np.array([(x, y) for y in offs for x in offs])
+        self.rasters = None
+        if cfg.raster_cache_keyframes > 0:
+            from companion.slam.scan_raster import ScanRasterCache
+
+            self.rasters = ScanRasterCache(resolution_m, p_hit, p_miss, cfg.raster_cache_keyframes)
 
     # ---- candidates -----------------------------------------------------------------------
     def radius(self, sigma_m: float) -> float:
@@ -144,20 +162,70 @@ class LoopClosureVerifier:
         keyframes have a ``floor``, only those on the old keyframe's floor)."""
         c = self.config
         lo, hi = max(0, old_id - c.neighbour_keyframes), min(old_id + c.neighbour_keyframes, new_id - c.min_gap_keyframes)
-        g = OccupancyGrid(*self._grid_args)
         floor = getattr(keyframes[old_id], "floor", None)
-        used = 0
-        for k in range(lo, hi + 1):
-            if getattr(keyframes[k], "floor", None) != floor:
-                continue
-            g.integrate_scan(keyframes[k].pose_xy_theta, keyframes[k].points_xy_m)
-            used += 1
-        if not used:
+        ids = [k for k in range(lo, hi + 1) if getattr(keyframes[k], "floor", None) == floor]
+        if not ids:
             return None
         half = reach_m + c.window_xy_m + self._margin
-        crop, origin = g.crop(centre_xy - half, centre_xy + half)
-        cm = CostMap.from_log_odds(crop, g.resolution_m, origin, self._occ)
+        res = self._grid_args[0]
+        if self.rasters is not None:
+            rs = [self.rasters.get(k, keyframes[k].pose_xy_theta, keyframes[k].points_xy_m) for k in ids]
+            crop, origin = self.rasters.crop(rs, centre_xy - half, centre_xy + half)
+        else:
+            g = OccupancyGrid(*self._grid_args)
+            for k in ids:
+                g.integrate_scan(keyframes[k].pose_xy_theta, keyframes[k].points_xy_m)
+            crop, origin = g.crop(centre_xy - half, centre_xy + half)
+        cm = CostMap.from_log_odds(crop, res, origin, self._occ)
         return cm if cm.n_obstacles > 0 else None
+
+    def _tile_bests(self, cm: CostMap, search_pts, pred, free_pts=None) -> list[tuple[SearchResult, np.ndarray]]:
+        """The best pose of every tile of the window (exhaustive over the window, per tile; the
+        reference), with the tile's prediction, in tile order."""
+        out = []
+        for off in self._tiles:
+            p = pred + np.array([off[0], off[1], 0.0])
+            out.append((self.matcher.search(cm, search_pts, p, free_pts), p))
+        return out
+
+    def _tile_bests_multires(self, cm: CostMap, search_pts, pred) -> list[tuple[SearchResult, np.ndarray]]:
+        """The tile bests that can decide the acceptance test, in tile order, found by the
+        rotation-and-translation branch and bound (:mod:`companion.slam.multires_matcher`) with
+        thresholds: a tile's best is looked for only above ``max_second_ratio`` times the best
+        score known so far (or the lowest best that can pass ``min_score``), the centre tile first.
+        Every tile best that :meth:`_tile_bests` returns and that can be the best or a rejecting
+        second peak is returned, exactly; the others (they can do neither) are left out, so the
+        accept/reject decision and the accepted pose are those of :meth:`_tile_bests` (the
+        reported second-peak ratio is then a lower bound when below ``max_second_ratio``). An
+        empty list: no tile reaches ``min_score``."""
+        from companion.slam.multires_matcher import MultiresSearch, search_result
+
+        c = self.config
+        pts = np.asarray(search_pts, dtype=np.float32).reshape(-1, 2)
+        n = len(pts)
+        n_xy, d_theta, _ = self.matcher._window(cm, pts)
+        ms = MultiresSearch(self.matcher, cm, n_xy, self.matcher.config.bnb_greedy_starts)
+        preds = [pred + np.array([off[0], off[1], 0.0]) for off in self._tiles]
+        rot = ms.rotated(pts, pred, d_theta)  # the tiles differ in translation only
+        wins = [ms.window(pts, p, d_theta, rot) for p in preds]
+        drops = [w[2] for w in wins]
+        out_u8 = ms.outside
+        # a passing best has score_all >= s_min: in tile units at least s_min - (its dropped) * outside
+        s_min = int(math.ceil(c.min_score * 255.0 * n - 1e-9))
+        floor_best = s_min - max(drops) * out_u8
+        order = sorted(range(len(preds)), key=lambda t: (float(np.hypot(*self._tiles[t])), t))
+        found: dict[int, SearchResult] = {}
+        best_so_far = -(1 << 62)
+        for t in order:
+            thr = int(math.floor(c.max_second_ratio * max(best_so_far, floor_best)))
+            hit = ms.search(pts, preds[t], d_theta, lower_bound=thr, window=wins[t])
+            if hit is None:
+                continue
+            found[t] = search_result(self.matcher, cm, hit, pts, preds[t], d_theta, n_xy)
+            best_so_far = max(best_so_far, hit.score)
+        if not found or max(r.score_norm for r in found.values()) < c.min_score - 1e-12:
+            return []
+        return [(found[t], preds[t]) for t in sorted(found)]
 
     def verify(self, keyframes, old_id: int, new_id: int, sigma_m: float) -> LoopConstraint | None:
         """Match keyframe ``new_id``'s scan against ``old_id``'s local map; None if rejected."""
@@ -172,10 +240,14 @@ class LoopClosureVerifier:
         if cm is None:
             return None
         _, search_pts, refine_pts, free_pts = self._match_inputs(pts, pred, cm)
-        results: list[tuple[SearchResult, np.ndarray]] = []
-        for off in self._tiles:
-            p = pred + np.array([off[0], off[1], 0.0])
-            results.append((self.matcher.search(cm, search_pts, p, free_pts), p))
+        use_free = free_pts is not None and len(free_pts) and self.matcher.config.free_weight > 0
+        if c.multires_search and not use_free:
+            results = self._tile_bests_multires(cm, search_pts, pred)
+        else:
+            results = self._tile_bests(cm, search_pts, pred, free_pts)
+        if not results:
+            log.debug("closure %d->%d rejected: score below %s", old_id, new_id, c.min_score)
+            return None
         scores = np.array([r.score for r, _ in results], dtype=float)
         b = int(np.argmax(scores))
         best, best_pred = results[b]

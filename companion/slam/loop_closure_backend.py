@@ -1,6 +1,8 @@
 """The heavy part of online loop closure (paper Sect. III-C): per keyframe, a pose-graph node,
 place recognition and proximity candidates, verification by wide-window scan matching under the
-strict acceptance test, optimisation, and the re-render of the floors whose keyframes moved.
+strict acceptance test, optimisation, and the re-render of the floors whose keyframes moved
+(incremental: the backend keeps its own grid per floor and re-inserts only the keyframes that moved,
+``rerender_incremental``).
 :class:`LoopClosureBackend` is driven by :class:`companion.slam.online_loop_closure.LoopClosingSlam`
 (inline or in its worker thread), one :class:`KeyframeJob` at a time, in keyframe order; its
 :class:`JobResult` is applied by the caller. Also the configuration (``slam.loop_closure``) and
@@ -11,6 +13,7 @@ Pure numpy/cv2/gtsam; no clock (the optional ``clock`` only times the closures),
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from dataclasses import dataclass, field
@@ -55,12 +58,21 @@ class OnlineLoopClosureConfig(Section):
     odom_sigma_theta_rad: float = param(0.003, "keyframe edge: heading std ...", "rad", ge=1e-5)
     odom_sigma_theta_per_m: float = param(0.003, "... plus this per metre travelled", "rad/m", ge=0.0)
     odom_sigma_theta_per_rad: float = param(0.01, "... plus this per radian turned", "", ge=0.0)
+    odom_degenerate_sigma_per_m: float = param(0.0, "keyframe edge: extra translation std per metre travelled in the directions the "
+                                               "front end's corrections left unconstrained (their mean covariance: weight "
+                                               "lambda / (lambda + degenerate_cov_sigma_m^2) per eigen-direction; no correction: both); "
+                                               "a closure's correction then goes where the front end drifted (along a corridor); 0: off", "", ge=0.0)
+    degenerate_cov_sigma_m: float = param(0.05, "a front-end correction std above this counts as unconstrained", "m", ge=1e-4)
     floor_change_sigma_xy_m: float = param(0.05, "extra translation std of the edge between keyframes on two floors (stairwell)", "m", ge=0.0)
     isam2_iterations: int = param(3, "iSAM2 relinearise-and-solve passes after a closure", "", ge=1, le=20)
     min_shift_m: float = param(0.03, "an optimisation moving no keyframe this much is kept in the graph only (no re-render, no re-anchor)", "m", ge=0.0)
     max_jump_m: float = param(0.25, "largest pose jump of one re-anchoring step (larger corrections are split)", "m", ge=0.001)
     max_jump_deg: float = param(3.0, "largest heading jump of one re-anchoring step", "deg", ge=0.01)
     jump_interval_s: float = param(0.2, "at most one re-anchoring step this often", "s", ge=0.0)
+    rerender_incremental: bool = param(True, "re-render a floor by taking out and re-inserting only the keyframes that moved "
+                                       "(log-odds are stored unclamped: exact); a full re-render when most moved")
+    rerender_min_shift_m: float = param(0.01, "incremental re-render: a keyframe whose farthest point moved less than this "
+                                        "(translation + range x heading change) keeps its earlier insertion", "m", ge=0.0)
 
 
 @dataclass
@@ -101,6 +113,8 @@ class GraphKeyframe:
     pose_xy_theta: np.ndarray
     points_xy_m: np.ndarray
     integrated: bool
+    render_pts: np.ndarray | None = None  # the points a re-render inserts (range-limited), cached
+    rendered_pose: np.ndarray | None = None  # the pose it was inserted at in the backend's floor grid
 
 
 @dataclass
@@ -113,6 +127,7 @@ class KeyframeJob:
     points_xy_m: np.ndarray
     integrated: bool
     image: np.ndarray | None
+    front_cov_xy: np.ndarray | None = None  # mean 2x2 covariance (map frame) of the front end's corrections since the previous keyframe
 
 
 @dataclass
@@ -161,6 +176,8 @@ class LoopClosureBackend:
         self.stats = {"keyframes": 0, "images": 0, "visual_candidates": 0, "proximity_candidates": 0,
                       "verifications": 0, "accepted": 0, "applied": 0, "rerenders": 0}
         self._last_closure_id = -(10 ** 9)
+        self._floor_grids: dict = {}  # floor -> the backend's rendered grid (incremental re-render)
+        self.render_counts = {"full": 0, "incremental": 0, "inserted": 0, "moved": 0, "kept": 0}
 
     def _now(self) -> float:
         return self.clock() if self.clock is not None else float("nan")
@@ -170,12 +187,29 @@ class LoopClosureBackend:
         search = adaptive_voxel_filter(np.asarray(pts, float), sc.search_min_points, sc.search_max_voxel_m)
         return cm, search, np.asarray(pts, float), None
 
-    def _edge_cov(self, z: np.ndarray, floor_change: bool) -> np.ndarray:
+    def _edge_cov(self, z: np.ndarray, floor_change: bool, front_cov_xy: np.ndarray | None = None,
+                  prev_psi_rad: float = 0.0) -> np.ndarray:
+        """Covariance of a keyframe edge ``z`` (in the previous keyframe's frame): distance- and
+        turn-proportional, plus (``odom_degenerate_sigma_per_m``) the drift allowed in the
+        directions the front end's corrections (``front_cov_xy``, map frame) left unconstrained."""
         c = self.cfg
         d = math.hypot(z[0], z[1])
         sxy = c.odom_sigma_xy_m + c.odom_sigma_per_m * d + (c.floor_change_sigma_xy_m if floor_change else 0.0)
         sth = c.odom_sigma_theta_rad + c.odom_sigma_theta_per_m * d + c.odom_sigma_theta_per_rad * abs(float(wrap_angle(z[2])))
-        return np.diag([sxy * sxy, sxy * sxy, sth * sth])
+        cov = np.diag([sxy * sxy, sxy * sxy, sth * sth])
+        if c.odom_degenerate_sigma_per_m > 0:
+            k2 = (c.odom_degenerate_sigma_per_m * d) ** 2
+            if front_cov_xy is None or not np.all(np.isfinite(front_cov_xy)):
+                cov[:2, :2] += k2 * np.eye(2)  # no correction: dead reckoning in every direction
+            else:
+                cs, sn = math.cos(prev_psi_rad), math.sin(prev_psi_rad)
+                R = np.array([[cs, -sn], [sn, cs]])  # previous keyframe's frame -> map
+                S = R.T @ (0.5 * (front_cov_xy + front_cov_xy.T)) @ R
+                lam, U = np.linalg.eigh(S)
+                lam = np.maximum(lam, 0.0)
+                w = lam / (lam + c.degenerate_cov_sigma_m ** 2)
+                cov[:2, :2] += k2 * (U * w) @ U.T
+        return cov
 
     def process(self, job: KeyframeJob) -> JobResult:
         cfg = self.cfg
@@ -189,7 +223,7 @@ class LoopClosureBackend:
         else:
             prev = self.nodes[-1]
             z = np.asarray(job.z_from_previous, float)
-            cov = self._edge_cov(z, prev.floor != job.floor)
+            cov = self._edge_cov(z, prev.floor != job.floor, job.front_cov_xy, float(prev.pose_xy_theta[2]))
             self.graph.extend_with_odometry(job.id, z, cov, job.floor)
             node.pose_xy_theta = self.graph.poses[job.id].copy()
             self._cum_var.append(self._cum_var[-1] + float(cov[0, 0] + cov[1, 1]))
@@ -231,6 +265,8 @@ class LoopClosureBackend:
                 source = src
                 break
         t1 = self._now()
+        if math.isfinite(t1 - t0):
+            self.stats["verify_s"] = self.stats.get("verify_s", 0.0) + (t1 - t0)  # all verifications, timed
         if lc is None:
             self.graph.update()
             self._sync_poses()
@@ -268,14 +304,73 @@ class LoopClosureBackend:
             if p is not None:
                 n.pose_xy_theta = np.asarray(p, float).copy()
 
+    def _render_pts(self, n: GraphKeyframe) -> np.ndarray:
+        if n.render_pts is None:
+            rmax = float(getattr(self.slam_cfg, "integrate_max_range_m", 0.0) or 0.0)
+            pts = n.points_xy_m
+            n.render_pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= rmax] if (rmax > 0 and len(pts)) else pts
+        return n.render_pts
+
     def render(self, floor: int):
-        """A new layer grid of ``floor`` from its integrated keyframes at their graph poses."""
-        g = self.new_grid()
-        rmax = float(getattr(self.slam_cfg, "integrate_max_range_m", 0.0) or 0.0)
-        for n in self.nodes:
-            if n.floor == floor and n.integrated and len(n.points_xy_m):
-                pts = n.points_xy_m
-                if rmax > 0:
-                    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= rmax]
+        """A new layer grid of ``floor`` from its integrated keyframes at their graph poses.
+
+        Incremental (``rerender_incremental``): the backend keeps its own grid of each floor; a
+        keyframe whose farthest point moved at least ``rerender_min_shift_m`` since its insertion
+        is taken out at the old pose (weight -1: exact, the log-odds are unclamped) and inserted at
+        the new one, new keyframes are inserted, the others stay; when more than half of the
+        inserted keyframes moved, the floor is rendered from scratch (cheaper). A copy is returned
+        (the front end integrates further scans into it)."""
+        cfg = self.cfg
+        nodes = [n for n in self.nodes if n.floor == floor and n.integrated and len(n.points_xy_m)]
+        g = self._floor_grids.get(floor) if cfg.rerender_incremental else None
+        moved, new = [], []
+        if g is not None:
+            for n in nodes:
+                if n.rendered_pose is None:
+                    new.append(n)
+                    continue
+                pts = self._render_pts(n)
+                reach = float(np.max(np.hypot(pts[:, 0], pts[:, 1]))) if len(pts) else 0.0
+                d = n.pose_xy_theta - n.rendered_pose
+                shift = math.hypot(d[0], d[1]) + reach * abs(float(wrap_angle(d[2])))
+                if shift >= cfg.rerender_min_shift_m:
+                    moved.append(n)
+            if 2 * len(moved) > len(nodes) - len(new):
+                g = None
+        if g is None:
+            g = self.new_grid()
+            for n in self.nodes:
+                if n.floor == floor:
+                    n.rendered_pose = None
+            moved, new = [], nodes
+            self.render_counts["full"] += 1
+        else:
+            self.render_counts["incremental"] += 1
+            for n in moved:
+                pts = self._render_pts(n)
+                g.integrate_scan(n.rendered_pose, pts, weight=-1.0)
                 g.integrate_scan(n.pose_xy_theta, pts)
+                n.rendered_pose = n.pose_xy_theta.copy()
+            _snap_zeros(g)
+        for n in new:
+            g.integrate_scan(n.pose_xy_theta, self._render_pts(n))
+            n.rendered_pose = n.pose_xy_theta.copy()
+        self.render_counts["inserted"] += len(new)
+        self.render_counts["moved"] += len(moved)
+        self.render_counts["kept"] += len(nodes) - len(new) - len(moved)
+        if cfg.rerender_incremental:
+            self._floor_grids[floor] = g
+            return copy.deepcopy(g)
         return g
+
+
+def _snap_zeros(g) -> None:
+    """After scans were taken out: float32 rounding leaves ~1e-7 where a cell's only scans were
+    the ones removed; such cells are unknown again (exactly 0). A sum of hits and misses is never
+    that small, so no observed cell is touched."""
+    lo = g.log_odds
+    lo[np.abs(lo) < 1e-5] = 0.0
+    if getattr(g, "hit_weight", None) is not None:
+        gone = np.abs(g.hit_weight) < 1e-3
+        g.hit_weight[gone] = 0.0
+        g.hit_sum_m[gone] = 0.0

@@ -80,6 +80,8 @@ class LoopClosingSlam:
         self.frame_steps: list[tuple[float, float, float]] = []
         self._submitted = 0
         self._integrated: dict[int, bool] = {}
+        self._cov_acc: list[np.ndarray] = []  # front-end correction covariances since the last keyframe
+        self._front_cov: dict[int, np.ndarray | None] = {}
         self._images_seen = 0
         self._t_last_step = -math.inf
         self._t_now = -math.inf
@@ -146,11 +148,21 @@ class LoopClosingSlam:
             est = dataclasses.replace(estimate, pose_xy_psi=se2_compose(self.T, np.asarray(estimate.pose_xy_psi, float)),
                                       pose_cov_xy_psi=None if cov is None else J @ np.asarray(cov, float) @ J.T)
         n_kf, n_up = len(inner.keyframes), len(inner.updates)
-        out = [self._to_ekf(c) for c in inner.on_scan(step, est, floor_index) or []]
+        raw = inner.on_scan(step, est, floor_index) or []
+        for c in raw:  # the front end's correction covariances (corrected frame), per keyframe interval
+            cov = getattr(c, "covariance", None)
+            if cov is not None:
+                cov = np.asarray(cov, float)
+                if cov.shape == (3, 3) and np.all(np.isfinite(cov[:2, :2])):
+                    self._cov_acc.append(cov[:2, :2])
+        out = [self._to_ekf(c) for c in raw]
         if len(inner.keyframes) > n_kf:
             integrated = len(inner.updates) > n_up and bool(inner.updates[-1].integrated)
+            front = np.mean(self._cov_acc, axis=0) if self._cov_acc else None
+            self._cov_acc = []
             for kf in inner.keyframes[n_kf:]:
                 self._integrated[kf.id] = integrated
+                self._front_cov[kf.id] = front
         self._submit(t_s)
         self._collect()
         piece = self._step(t_s, np.asarray(estimate.pose_xy_psi, float))
@@ -181,7 +193,8 @@ class LoopClosingSlam:
             pts = np.asarray(kf.points_xy_m, float)
             job = KeyframeJob(kf.id, kf.t_s, kf.layer_id, np.asarray(kf.pose_xy_psi, float).copy(), z,
                               voxel_filter(pts, v) if v > 0 else pts, self._integrated.get(kf.id, False),
-                              _mono(kf.image) if (kf.image is not None and self.cfg.visual) else None)
+                              _mono(kf.image) if (kf.image is not None and self.cfg.visual) else None,
+                              self._front_cov.pop(kf.id, None))
             self._submitted += 1
             if self._jobs is None:
                 self._results.put(self.backend.process(job))

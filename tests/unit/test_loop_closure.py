@@ -133,3 +133,161 @@ def test_corridor_with_features_is_accepted():
     z_true = np.zeros(3)  # keyframe 60 was really at keyframe 20's pose
     assert np.hypot(*(lc.z_xy_theta[:2] - z_true[:2])) < 0.05 and abs(lc.z_xy_theta[2]) < 0.01
     assert lc.correction_m == pytest.approx(1.2, abs=0.05)
+
+
+# ---- the rotation-and-translation branch and bound of the verification (multires_matcher) ------
+def _local_cost_map(seg, poses, res=0.05):
+    from companion.slam.cost_map import CostMap
+    from companion.slam.occupancy_grid import OccupancyGrid
+
+    g = OccupancyGrid(res)
+    for p in poses:
+        g.integrate_scan(p, raycast(p, seg))
+    crop, origin = g.crop(np.array([-2.0, -2.0]), np.array([18.0, 18.0]))
+    return CostMap.from_log_odds(crop, res, origin)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_multires_search_equals_the_exhaustive_search(seed):
+    """Same best pose, same integer and normalised score as the correlative matcher's brute force
+    (every rotation and translation of the window scored), including near the map's edge where
+    points fall off it; with a lower bound, None exactly when the best is below it."""
+    from companion.slam.correlative_matcher import CorrelativeMatcher, MatcherConfig
+    from companion.slam.multires_matcher import MultiresSearch, search_result
+
+    rng = np.random.default_rng(seed)
+    seg = ring_world()
+    truth = square_truth()
+    cm = _local_cost_map(seg, truth[:30:3])
+    m = CorrelativeMatcher(MatcherConfig(window_xy_m=0.5, window_theta_rad=0.15, free_weight=0.0, unknown_score=0.3))
+    for _ in range(4):
+        tp = truth[int(rng.integers(0, 30))]
+        pts = raycast(tp, seg)[:: int(rng.integers(1, 4))]
+        pred = tp + rng.normal(0, [0.3, 0.3, 0.06])
+        ref = m.search_brute_force(cm, pts, pred)
+        n_xy, d_theta, _ = m._window(cm, pts)
+        ms = MultiresSearch(m, cm, n_xy)
+        hit = ms.search(pts, pred, d_theta)
+        assert (hit.k, hit.j, hit.i) == ref.index_kji and hit.score == ref.score
+        sr = search_result(m, cm, hit, pts, pred, d_theta, n_xy)
+        np.testing.assert_allclose(sr.pose_xy_theta, ref.pose_xy_theta, atol=1e-12)
+        assert sr.score_norm == pytest.approx(ref.score_norm, abs=1e-12)
+        assert ms.search(pts, pred, d_theta, lower_bound=ref.score + 1) is None
+        again = ms.search(pts, pred, d_theta, lower_bound=ref.score)
+        assert again is not None and (again.k, again.j, again.i) == ref.index_kji
+    # prediction far off the map: most points never reach it (dropped from the integer score)
+    pts = raycast(truth[0], seg)
+    pred = np.array([-3.0, 1.0, 0.1])
+    ref = m.search_brute_force(cm, pts, pred)
+    n_xy, d_theta, _ = m._window(cm, pts)
+    hit = MultiresSearch(m, cm, n_xy).search(pts, pred, d_theta)
+    assert (hit.k, hit.j, hit.i) == ref.index_kji and hit.score == ref.score
+
+
+def _backend_like_verifier(**kw):
+    """The online backend's verifier (no free-space samples; all-points search input)."""
+    from companion.slam.correlative_matcher import MatcherConfig, adaptive_voxel_filter
+
+    def inputs(pts, pred, cm):
+        return cm, adaptive_voxel_filter(np.asarray(pts, float), 150, 0.5), np.asarray(pts, float), None
+
+    return LoopClosureVerifier(LoopClosureConfig(**kw), MatcherConfig(free_weight=0.0, refine_max_shift_m=0.3), inputs)
+
+
+def _same_decision(kfs, old, new, sigma):
+    fast = _backend_like_verifier(multires_search=True).verify(kfs, old, new, sigma)
+    ref = _backend_like_verifier(multires_search=False).verify(kfs, old, new, sigma)
+    assert (fast is None) == (ref is None), (old, new, fast, ref)
+    if ref is not None:
+        np.testing.assert_allclose(fast.z_xy_theta, ref.z_xy_theta, atol=1e-9)
+        assert fast.score == pytest.approx(ref.score, abs=1e-12) and fast.overlap == pytest.approx(ref.overlap, abs=1e-12)
+        np.testing.assert_allclose(fast.cov, ref.cov, rtol=1e-9, atol=1e-15)
+    return fast, ref
+
+
+def test_fast_verification_rejects_the_featureless_corridor_and_accepts_the_featured_one():
+    """The thresholded multi-resolution search decides as the per-tile exhaustive search: the
+    ambiguous corridor (a wrong match would slide along it) is refused by both, the corridor with
+    features accepted by both at the same pose (the truth)."""
+    fast, _ = _same_decision(corridor_keyframes([]), 20, 60, 0.3)
+    assert fast is None
+    feats = [(9.0, 0.6, 9.4, 1.0), (13.5, -1.0, 14.3, -0.5), (15.5, 0.7, 15.8, 1.0)]
+    fast, _ = _same_decision(corridor_keyframes(feats), 20, 60, 0.3)
+    assert fast is not None and np.hypot(*fast.z_xy_theta[:2]) < 0.05
+
+
+def test_fast_verification_decides_as_the_exhaustive_one_on_true_and_wrong_candidates():
+    """On the drifting ring: true candidates (same place) and wrong ones (a place 2-3 m away along
+    the corridor, or across the block) get the same verdict and pose from both searches; the true
+    ones are accepted, the wrong ones refused (a wrong match accepted would fail here)."""
+    rng = np.random.default_rng(4)
+    seg = ring_world()
+    truth = square_truth()
+    kfs = drifting_keyframes(truth, seg, rng=rng)
+    n = len(truth)
+    accepted = 0
+    for new in (n - 8, n - 4, n - 1):
+        old = new - 96  # one lap earlier: the same place
+        fast, _ = _same_decision(kfs, old, new, 0.4)
+        accepted += fast is not None
+        for wrong in (old + 5, old + 24):  # 2.5 m along the corridor; round the corner
+            kw = kfs[new]
+            moved = Keyframe(kw.id, kw.t_s, kfs[wrong].pose_xy_theta.copy(), kw.points_xy_m, kw.from_previous_xy_theta,
+                             kw.from_previous_cov)
+            ks = list(kfs)
+            ks[new] = moved  # the graph believes the new keyframe is at the wrong place
+            f2, _ = _same_decision(ks, old, new, 0.4)
+            if f2 is not None:  # accepted: then it must be the right relative pose, never a wrong one
+                z_true = se2_between(truth[old], truth[new])
+                assert np.hypot(*(f2.z_xy_theta[:2] - z_true[:2])) < 0.1
+    assert accepted >= 2
+
+
+def test_local_maps_from_the_raster_cache_equal_fresh_ray_tracing():
+    """The cached per-keyframe rasters summed over the box give the same log-odds as ray-tracing
+    the neighbours into a fresh grid; a keyframe that moved is traced again, one that did not is
+    reused."""
+    from companion.slam.occupancy_grid import OccupancyGrid
+    from companion.slam.scan_raster import ScanRasterCache
+
+    rng = np.random.default_rng(5)
+    seg = ring_world()
+    truth = square_truth()
+    kfs = drifting_keyframes(truth, seg, rng=rng)
+    cache = ScanRasterCache(0.05, 0.7, 0.4, max_keyframes=30)
+    lo_xy, hi_xy = np.array([-1.013, -1.482]), np.array([9.021, 7.537])  # off the cell boundaries
+    for ids in (range(0, 21), range(3, 24), range(3, 24)):
+        g = OccupancyGrid(0.05, 0.7, 0.4)
+        for k in ids:
+            g.integrate_scan(kfs[k].pose_xy_theta, kfs[k].points_xy_m)
+        ref, ref_origin = g.crop(lo_xy, hi_xy)
+        got, origin = cache.crop([cache.get(k, kfs[k].pose_xy_theta, kfs[k].points_xy_m) for k in ids], lo_xy, hi_xy)
+        np.testing.assert_allclose(origin, ref_origin, atol=1e-9)
+        assert got.shape == ref.shape and np.array_equal(got, ref)
+    assert cache.traced == 24 and cache.reused == 18 + 21
+    kfs[10].pose_xy_theta = kfs[10].pose_xy_theta + np.array([0.2, 0.0, 0.01])  # a closure moved it
+    cache.get(10, kfs[10].pose_xy_theta, kfs[10].points_xy_m)
+    assert cache.traced == 25
+    with pytest.raises(ValueError):
+        ScanRasterCache(max_keyframes=0)
+
+
+def test_verifier_with_and_without_the_raster_cache_agree():
+    """The backend-like verifier with the cache and the multi-resolution search against the one
+    without either (fresh local maps, per-tile exhaustive search): same verdict and pose on every
+    candidate of the drifting ring's second lap."""
+    rng = np.random.default_rng(6)
+    seg = ring_world()
+    truth = square_truth()
+    kfs = drifting_keyframes(truth, seg, rng=rng)
+    fast = _backend_like_verifier()
+    ref = _backend_like_verifier(multires_search=False, raster_cache_keyframes=0)
+    n_acc = 0
+    for new in range(96, len(truth), 6):
+        for old in (new - 96, new - 94):
+            a, b = fast.verify(kfs, old, new, 0.4), ref.verify(kfs, old, new, 0.4)
+            assert (a is None) == (b is None), (old, new)
+            if a is not None:
+                n_acc += 1
+                np.testing.assert_allclose(a.z_xy_theta, b.z_xy_theta, atol=1e-9)
+    assert n_acc >= 3 and fast.rasters.reused > 0

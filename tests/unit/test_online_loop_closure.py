@@ -278,3 +278,70 @@ def test_closures_stay_within_a_floor():
     z_true = se2_between(truth[first.old_id], truth[first.new_id])
     assert np.hypot(*(first.z_xy_psi[:2] - z_true[:2])) < 0.08
     assert sorted({be.graph.floor[k] for k in be.graph.order}) == [0, 1]
+
+
+def _ring_backend(cfg):
+    from companion.slam.loop_closure_backend import KeyframeJob
+    from companion.slam.multilayer_map import MultiLayerMap
+    from tests.unit.test_loop_closure import raycast, ring_world, square_truth
+
+    seg, truth = ring_world(), square_truth()[:60]
+    be = LoopClosureBackend(cfg, SlamConfig(), MultiLayerMap().new_grid)
+    for k, p in enumerate(truth):
+        z = None if k == 0 else se2_between(truth[k - 1], p)
+        be.process(KeyframeJob(k, float(k), 0, p.copy(), z, raycast(p, seg).astype(float), True, None))
+    return be
+
+
+def test_incremental_rerender_equals_a_full_one():
+    """Keyframes moved by a closure are taken out and re-inserted: the layer equals a re-render
+    from scratch (log-odds to float32 rounding, same occupied and free cells); keyframes that
+    moved less than ``rerender_min_shift_m`` keep their insertion."""
+    cfg = OnlineLoopClosureConfig(proximity=False, visual=False, rerender_min_shift_m=1e-6)
+    be = _ring_backend(cfg)
+    be.render(0)
+    assert be.render_counts["full"] == 1
+    for n in be.nodes[40:]:  # a correction at the end of the chain
+        n.pose_xy_theta = n.pose_xy_theta + np.array([0.12, -0.07, 0.01])
+    inc = be.render(0)
+    assert be.render_counts["incremental"] == 1 and be.render_counts["moved"] == 20
+    full = _ring_backend(cfg.model_copy(update={"rerender_incremental": False}))
+    for a, b in zip(full.nodes, be.nodes):
+        a.pose_xy_theta = b.pose_xy_theta.copy()
+    ref = full.render(0)
+    box = (np.array([-1.03, -1.02]), np.array([17.01, 17.02]))
+    la, lb = inc.crop(*box)[0], ref.crop(*box)[0]
+    np.testing.assert_allclose(la, lb, atol=1e-4)
+    assert np.array_equal(la > 0, lb > 0) and np.array_equal(la < -0.1, lb < -0.1)
+    np.testing.assert_allclose(inc.crop_hit_offsets(*box), ref.crop_hit_offsets(*box), atol=1e-5)
+    # below the threshold a keyframe keeps its insertion (and most moving: a full re-render)
+    be2 = _ring_backend(cfg.model_copy(update={"rerender_min_shift_m": 0.05}))
+    be2.render(0)
+    be2.nodes[5].pose_xy_theta = be2.nodes[5].pose_xy_theta + np.array([0.01, 0.0, 0.0])
+    be2.nodes[6].pose_xy_theta = be2.nodes[6].pose_xy_theta + np.array([0.3, 0.0, 0.0])
+    be2.render(0)
+    assert be2.render_counts["kept"] == 59 and be2.render_counts["moved"] == 1
+    for n in be2.nodes[10:]:
+        n.pose_xy_theta = n.pose_xy_theta + np.array([0.2, 0.0, 0.0])
+    be2.render(0)
+    assert be2.render_counts["full"] == 2
+
+
+def test_edge_covariance_opens_where_the_front_end_was_unconstrained():
+    """A corridor along map x (front-end corrections: 0.5 m std along x, 1 cm across), the
+    previous keyframe heading 90 deg (map x is its -y): the edge gets the degenerate drift on its
+    y axis only; without corrections on both; switched off, the plain distance model."""
+    from companion.slam.multilayer_map import MultiLayerMap
+
+    cfg = OnlineLoopClosureConfig(odom_degenerate_sigma_per_m=0.2, degenerate_cov_sigma_m=0.05)
+    be = LoopClosureBackend(cfg, SlamConfig(), MultiLayerMap().new_grid)
+    z = np.array([0.5, 0.0, 0.0])
+    base = LoopClosureBackend(OnlineLoopClosureConfig(), SlamConfig(), MultiLayerMap().new_grid)._edge_cov(z, False)
+    k2 = (0.2 * 0.5) ** 2
+    c = be._edge_cov(z, False, np.diag([0.5**2, 0.01**2]), math.pi / 2)
+    w_along, w_across = 0.25 / (0.25 + 0.0025), 1e-4 / (1e-4 + 0.0025)
+    np.testing.assert_allclose(np.diag(c)[:2], [base[0, 0] + k2 * w_across, base[1, 1] + k2 * w_along], rtol=1e-9)
+    assert abs(c[0, 1]) < 1e-12 and c[2, 2] == base[2, 2]
+    c0 = be._edge_cov(z, False, None)
+    np.testing.assert_allclose(np.diag(c0)[:2], np.diag(base)[:2] + k2)
+    np.testing.assert_allclose(base, np.diag(np.diag(base)))

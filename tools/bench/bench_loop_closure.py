@@ -2,11 +2,13 @@
 voting) beside brute-force histogram comparison, and pose-graph updates at 2,000 nodes (iSAM2,
 the paper's loop contraction, and batch Levenberg-Marquardt as the baseline).
 
-    python -m tools.bench.bench_loop_closure
+    python -m tools.bench.bench_loop_closure                  # all
+    python -m tools.bench.bench_loop_closure --verification   # verification and re-render only
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 import gtsam
@@ -116,6 +118,112 @@ def bench_pose_graph(n=2000):
     print(f"  baseline: batch Levenberg-Marquardt over all {n} nodes and {len(loops)} closures: {t:.1f} ms per optimisation")
 
 
+
+
+# ---- verification and re-render (issue 6: cheap enough for a whole flight) ------------------------
+def _ring(n_blocks=3, size_m=14.0):
+    """Segments of a corridor ring round ``n_blocks`` blocks with wall features (boxes)."""
+    rng = np.random.default_rng(3)
+    boxes = [(-0.2, -0.2, n_blocks * size_m + 0.2, 0.0), (-0.2, size_m, n_blocks * size_m + 0.2, size_m + 0.2),
+             (-0.2, -0.2, 0.0, size_m + 0.2), (n_blocks * size_m, -0.2, n_blocks * size_m + 0.2, size_m + 0.2)]
+    for b in range(n_blocks):
+        boxes.append((b * size_m + 3.0, 3.0, (b + 1) * size_m - 3.0, size_m - 3.0))
+    for _ in range(40):
+        x, y = rng.uniform(0.5, n_blocks * size_m - 0.5), rng.choice([0.0, size_m - 0.4, 3.0 - 0.4, size_m - 3.0])
+        boxes.append((x, y, x + rng.uniform(0.2, 0.8), y + 0.4))
+    seg = []
+    for x0, y0, x1, y1 in boxes:
+        c = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+        seg += [(*c[k], *c[(k + 1) % 4]) for k in range(4)]
+    return np.array(seg, float)
+
+
+def _scan(pose, seg, max_range_m=30.0):
+    ang = np.deg2rad(np.arange(-135.0, 135.0, 0.25))
+    a = ang + pose[2]
+    d = np.stack([np.cos(a), np.sin(a)], 1)
+    p, q = seg[:, :2], seg[:, 2:] - seg[:, :2]
+    den = d[:, None, 0] * q[None, :, 1] - d[:, None, 1] * q[None, :, 0]
+    w = p[None] - pose[None, None, :2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w[..., 0] * q[None, :, 1] - w[..., 1] * q[None, :, 0]) / den
+        u = (w[..., 0] * d[:, None, 1] - w[..., 1] * d[:, None, 0]) / den
+    r = np.where((np.abs(den) > 1e-12) & (u >= 0) & (u <= 1) & (t > 0), t, np.inf).min(1)
+    ok = r < max_range_m
+    pts = np.stack([r[ok] * np.cos(ang[ok]), r[ok] * np.sin(ang[ok])], 1)
+    from companion.slam.correlative_matcher import voxel_filter
+    return voxel_filter(pts, 0.025).astype(float)
+
+
+def bench_verification(n_candidates=40):
+    """Per verification: the backend's verifier with the multi-resolution search and the raster
+    cache against the reference (fresh local map per candidate, per-tile exhaustive search), on a
+    drifting lap round a 3-block ring (30 m beams, keyframes every 0.5 m); the decisions must agree.
+    Re-render: full against incremental after a small correction."""
+    from companion.slam.loop_closure_backend import GraphKeyframe, LoopClosureBackend, OnlineLoopClosureConfig
+    from companion.slam.multilayer_map import MultiLayerMap
+    from companion.slam.online_slam import SlamConfig
+
+    rng = np.random.default_rng(7)
+    seg = _ring()
+    # the centre line of the ring corridor, counter-clockwise, 0.5 m steps, two laps
+    L, H = 3 * 14.0 - 3.0, 14.0 - 3.0
+    corners = [(1.5, 1.5), (1.5 + L, 1.5), (1.5 + L, 1.5 + H - 0.0), (1.5, 1.5 + H)]
+    truth = []
+    for lap in range(2):
+        for a, b in zip(corners, corners[1:] + corners[:1]):
+            a, b = np.array(a), np.array(b)
+            n = int(np.hypot(*(b - a)) / 0.5)
+            th = math.atan2(*(b - a)[::-1])
+            truth += [np.array([*(a + (b - a) * k / n), th]) for k in range(n)]
+    sc = SlamConfig(max_range_m=30.0)
+    kfs, pose = [], truth[0].copy()
+    for k, tp in enumerate(truth):
+        if k:
+            pose = se2_compose(pose, se2_between(truth[k - 1], tp) + np.array([0.0, 0.0, 0.002]) + rng.normal(0, [0.005, 0.005, 5e-4]))
+        kfs.append(GraphKeyframe(k, float(k), 0, pose.copy(), _scan(tp, seg), True))
+    lap = len(truth) // 2
+    # as in flight: a candidate at every new keyframe of the second lap (the neighbours' rasters are reused)
+    cands = [(new - lap + int(rng.integers(-3, 4)), new) for new in range(lap + 10, len(truth))][:n_candidates]
+
+    def verifier(**kw):
+        cfg = OnlineLoopClosureConfig()
+        cfg = cfg.model_copy(update={"verify": cfg.verify.model_copy(update=kw)})
+        return LoopClosureBackend(cfg, sc, MultiLayerMap().new_grid).verifier
+
+    out = {}
+    for name, v in (("reference (fresh local map, per-tile exhaustive)", verifier(multires_search=False, raster_cache_keyframes=0)),
+                    ("fast (raster cache + multi-resolution, thresholds)", verifier())):
+        ts, acc = [], []
+        for old, new in cands:
+            t = time.perf_counter()
+            lc = v.verify(kfs, old, new, 0.5)
+            ts.append(time.perf_counter() - t)
+            acc.append(None if lc is None else lc.z_xy_theta)
+        out[name] = (np.array(ts) * 1e3, acc)
+    (n0, (t0, a0)), (n1, (t1, a1)) = out.items()
+    same = all((x is None) == (y is None) and (x is None or np.allclose(x, y, atol=1e-9)) for x, y in zip(a0, a1))
+    print(f"verification per candidate ({len(cands)} candidates, {sum(x is not None for x in a1)} accepted): "
+          f"fast {np.median(t1):.0f} ms median ({t1.mean():.0f} mean); same decisions and poses as the baseline: {same}")
+    print(f"  baseline: {n0} {np.median(t0):.0f} ms median ({t0.mean():.0f} mean)")
+    # re-render: a closure's small correction moves the last 20 keyframes
+    for inc in (False, True):
+        cfg = OnlineLoopClosureConfig(rerender_incremental=inc)
+        be = LoopClosureBackend(cfg, sc, MultiLayerMap().new_grid)
+        be.nodes = [GraphKeyframe(k.id, k.t_s, 0, k.pose_xy_theta.copy(), k.points_xy_m, True) for k in kfs[:lap]]
+        be.render(0)
+        for n in be.nodes[-20:]:
+            n.pose_xy_theta = n.pose_xy_theta + np.array([0.05, -0.03, 0.002])
+        t = time.perf_counter()
+        be.render(0)
+        print(f"  re-render of {lap} keyframes after a correction moving the last 20: "
+              f"{'incremental' if inc else 'full (baseline)'} {1e3 * (time.perf_counter() - t):.0f} ms")
+
+
 if __name__ == "__main__":
-    bench_place_recognition()
-    bench_pose_graph()
+    import sys
+
+    if "--verification" not in sys.argv[1:]:
+        bench_place_recognition()
+        bench_pose_graph()
+    bench_verification()

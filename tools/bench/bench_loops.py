@@ -217,6 +217,7 @@ def evaluate(run: Run, building, truth_fn) -> dict:
         "stats": dict(getattr(slam, "stats", {}) or {}) if recs or hasattr(slam, "closures") else {},
         "frame_steps": len(getattr(slam, "frame_steps", []) or []),
         "reset_counter": int(run.pipe.ekf.reset_counter),
+        "render_counts": dict(getattr(getattr(slam, "backend", None), "render_counts", {}) or {}),
         "corrections": slam.counts["corrections"],
         "updates": slam.counts["updates"],
     }
@@ -280,7 +281,15 @@ def details(r: dict) -> str:
     if r["false_list"]:
         out.append(f"- FALSE closures (i, j, m, deg): {r['false_list']}")
     if r["stats"]:
-        out.append(f"- loop-closure counters: {r['stats']}")
+        st = dict(r["stats"])
+        if "verify_s" in st:
+            vs = st.pop("verify_s")
+            if st.get("verifications"):
+                out.append(f"- verification (every candidate, accepted or not): {st['verifications']} in {vs:.1f} s wall, "
+                           f"mean {1e3 * vs / st['verifications']:.0f} ms each")
+        out.append(f"- loop-closure counters: {st}")
+    if r.get("render_counts"):
+        out.append(f"- re-render keyframe insertions: {r['render_counts']}")
     for name, v in r.get("replay", {}).items():
         a = v["ate"]["all"] if v["ate"] else None
         ts = 1e3 * np.array(v["closure_update_s"]) if v["closure_update_s"] else None
