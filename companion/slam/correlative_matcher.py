@@ -129,9 +129,14 @@ class _Prepared:
     (``255 w (1 - obstacle likelihood)``); both live in one flat array per level.
     """
 
+    @staticmethod
+    def key_of(cfg: "MatcherConfig", depth: int) -> tuple:
+        """What the planes depend on besides the cost map: prepare again when it changes."""
+        return (cfg.sigma_search_m, cfg.unknown_score, cfg.free_weight, cfg.sigma_free_m, depth)
+
     def __init__(self, cost_map: CostMap, cfg: "MatcherConfig", depth: int, margin: int) -> None:
         self.cost_map, self.depth, self.margin = cost_map, depth, margin
-        self.key = (cfg.sigma_search_m, cfg.unknown_score, cfg.free_weight, cfg.sigma_free_m, depth)
+        self.key = self.key_of(cfg, depth)
         self.outside = (cost_map.unknown_u8(cfg.unknown_score), int(round(255.0 * cfg.free_weight)))
         hit = np.pad(cost_map.score_u8(cfg.sigma_search_m, cfg.unknown_score), margin, constant_values=self.outside[0])
         self.rows, self.cols = hit.shape
@@ -170,7 +175,7 @@ class CorrelativeMatcher:
         margin = 2 * (n_xy + 4) + (1 << depth)
         p = self._prep
         cfg = self.config
-        key = (cfg.sigma_search_m, cfg.unknown_score, cfg.free_weight, cfg.sigma_free_m, depth)
+        key = _Prepared.key_of(cfg, depth)
         if p is None or p.cost_map is not cost_map or p.key != key or p.margin < margin:
             p = self._prep = _Prepared(cost_map, cfg, depth, margin)
         return p
@@ -316,12 +321,16 @@ class CorrelativeMatcher:
             raw = self._scores(prep.levels[h], base, k_, j_ * cols + i_)
             return raw - self._penalty(n_xy, k_, j_, i_, 1 << h)
 
-        def children(k_, j_, i_, h):
+        def quads(k_, j_, i_, h):
+            """The four children (level h - 1) of each level-h node, and which start in the window."""
             s = 1 << (h - 1)
             ck = np.repeat(k_, 4)
             cj = np.repeat(j_, 4) + np.tile([0, 0, s, s], len(j_))
             ci = np.repeat(i_, 4) + np.tile([0, s, 0, s], len(i_))
-            ok = (cj <= n_xy) & (ci <= n_xy)
+            return ck, cj, ci, (cj <= n_xy) & (ci <= n_xy)
+
+        def children(k_, j_, i_, h):
+            ck, cj, ci, ok = quads(k_, j_, i_, h)
             return ck[ok], cj[ok], ci[ok]
 
         def pick(scores, k_, j_, i_):
@@ -332,8 +341,12 @@ class CorrelativeMatcher:
             a = int(np.argmin(keys))
             return int(m), int(keys[a]), (int(k_[sel][a]), int(j_[sel][a]), int(i_[sel][a]))
 
-        def better(score, kkey):
-            return best is None or score > best or (score == best and kkey < best_key)
+        def offer(scores, k_, j_, i_):
+            """Keep the best of these candidates if it beats the best so far (ties: lower key)."""
+            nonlocal best, best_key, best_kji
+            m, kkey, kji = pick(scores, k_, j_, i_)
+            if best is None or m > best or (m == best and kkey < best_key):
+                best, best_key, best_kji = m, kkey, kji
 
         for h in range(depth, -1, -1):
             if len(k) == 0:
@@ -341,26 +354,20 @@ class CorrelativeMatcher:
             b = bounds(h, k, j, i)
             n_eval += len(k)
             if h == 0:
-                m, kk_, kji = pick(b, k, j, i)
-                if better(m, kk_):
-                    best, best_key, best_kji = m, kk_, kji
+                offer(b, k, j, i)
                 break
             # greedy descents from the most promising nodes give reachable lower bounds
             g_n = min(self.config.bnb_greedy_starts, len(b))
             a = np.argpartition(-b, g_n - 1)[:g_n] if g_n < len(b) else np.arange(len(b))
             gk, gj, gi = k[a], j[a], i[a]
             for g in range(h, 0, -1):
-                sz = 1 << (g - 1)
-                ck, cj, ci = np.repeat(gk, 4), np.repeat(gj, 4) + np.tile([0, 0, sz, sz], len(gj)), np.repeat(gi, 4) + np.tile([0, sz, 0, sz], len(gi))
-                ok = (cj <= n_xy) & (ci <= n_xy)
+                ck, cj, ci, ok = quads(gk, gj, gi, g)
                 cj, ci = np.where(ok, cj, gj.repeat(4)), np.where(ok, ci, gi.repeat(4))
                 gb = np.where(ok, bounds(g - 1, ck, cj, ci), np.iinfo(np.int64).min).reshape(-1, 4)
                 n_eval += int(ok.sum())
                 sel = np.argmax(gb, axis=1) + 4 * np.arange(len(gb))
                 gk, gj, gi, gbest = ck[sel], cj[sel], ci[sel], gb.reshape(-1)[sel]
-            leaf, lk, (bk, bj, bi) = pick(gbest, gk, gj, gi)
-            if better(leaf, lk):
-                best, best_key, best_kji = leaf, lk, (bk, bj, bi)
+            offer(gbest, gk, gj, gi)
             keep = b >= best
             k, j, i = children(k[keep], j[keep], i[keep], h)
         kb, jb, ib = best_kji

@@ -209,10 +209,10 @@ class OccupancyGrid:
         c1, r1 = min(hi[0], cols), min(hi[1], rows)
         if c1 > c0 and r1 > r0:
             w = self.hit_weight[r0:r1, c0:c1]
-            m = self.hit_sum_m[r0:r1, c0:c1] / np.maximum(w, np.float32(1e-6))[..., None]
-            m[w < 0.5] = 0.0
+            rr, cc = np.nonzero(w >= 0.5)  # only the cells with hits (few): not the whole box
+            m = self.hit_sum_m[r0:r1, c0:c1][rr, cc] / w[rr, cc][:, None]
             half = np.float32(0.5 * res)
-            out[r0 - lo[1] : r1 - lo[1], c0 - lo[0] : c1 - lo[0]] = np.clip(m, -half, half)
+            out[rr + (r0 - lo[1]), cc + (c0 - lo[0])] = np.clip(m, -half, half)
         return out
 
     def to_pgm_array(self, occupied_thresh: float = 0.65, free_thresh: float = 0.196) -> np.ndarray:

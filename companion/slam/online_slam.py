@@ -5,8 +5,9 @@ delayed update).
 :class:`OnlineSlam` implements :class:`companion.pipeline.SlamHook`. Every ``update_every``-th
 matched scan (40 Hz laser: 10 Hz):
 
-1. the projected, de-skewed level-frame points of the scan (``OdometryStep.points_xy_m``) are
-   aligned to the current floor's layer by the correlative matcher
+1. the projected, de-skewed level-frame points of the scan (``OdometryStep.points_xy_m``)
+   within ``max_range_m`` (the laser's 30 m: along a corridor only its far end and the rooms
+   seen through doorways fix the along-corridor position) are aligned to the current floor's layer by the correlative matcher
    (:mod:`companion.slam.correlative_matcher`: exact branch-and-bound window search around the
    EKF 1 prediction, default +-0.3 m and +-10 deg, on the distance-transform cost map of the
    layer's obstacles, measured to the cells' mean hit points (sub-cell: a wall on a cell
@@ -23,7 +24,10 @@ matched scan (40 Hz laser: 10 Hz):
    only as far as its covariance allows), without the end points the tilt puts more than
    ``max_integrate_dz_m`` off the flight height (window sills, slab edges) and not while
    climbing or descending faster than ``max_integrate_vz_m_s`` (the slab edges of a stairwell
-   are not walls); a keyframe (pose, points, layer, and the nearest camera image) is kept for
+   are not walls), nor while EKF 1's posterior position std exceeds
+   ``integrate_max_std_m`` (motion onset, a featureless corridor: a scan written at an uncertain pose moves the walls
+   it adds and the map then holds the pose there; at most ``integrate_gap_m`` without one);
+   a keyframe (pose, points, layer, and the nearest camera image) is kept for
    loop closure.
 
 Floor events (:meth:`on_floor`) select the layer; with ``floor_elevation`` (the altitude
@@ -72,7 +76,7 @@ class SlamConfig(Section):
     window_theta_deg: float = param(10.0, "half-width of the rotation search window", "deg", ge=0.0, le=90.0)
     sigma_search_m: float = param(0.10, "likelihood field width of the search", "m", ge=0.005, le=2.0)
     sigma_refine_m: float = param(0.05, "likelihood field width of the refinement", "m", ge=0.005, le=2.0)
-    max_range_m: float = param(12.0, "points further than this are not matched or integrated", "m", ge=0.5)
+    max_range_m: float = param(30.0, "points further than this are not matched or integrated (the laser's 30 m: along a 2.4 m corridor only its far end and the rooms seen through doorways fix the along-corridor position; short carried loop of two_floor_loops: ATE 23 cm at 12 m, 18 cm at 30 m; the full carried route slips 0.5-1.8 m in its featureless corridors at any range: 143 / 153 / 159 cm at 12 / 20 / 30 m; docs/bench_fragments/front_end_range.md)", "m", ge=0.5)
     search_min_points: int = param(150, "adaptive voxel filter: fewest search points", "", ge=3)
     search_max_voxel_m: float = param(0.15, "adaptive voxel filter: largest voxel", "m", ge=0.0)
     min_points: int = param(60, "fewer points than this: the scan is not used", "", ge=3)
@@ -86,6 +90,8 @@ class SlamConfig(Section):
     cov_inlier_m: float = param(0.1, "hessian covariance: points this close to an obstacle inform the match", "m", ge=0.005)
     integrate_matched_only: bool = param(True, "integrate only scans whose match was good (or while the layer has too few obstacles to match)")
     max_integrate_dz_m: float = param(0.25, "integrate only end points the tilt (roll, pitch) leaves within this of the flight height: the map is the slice at that height, a tilted beam far off hits a sill or a slab edge (0: all)", "m", ge=0.0)
+    integrate_max_std_m: float = param(0.015, "integrate only while EKF 1's posterior position std (largest, after this scan's correction) is at most this: a scan written at an uncertain pose (motion onset, a featureless stretch) moves the walls it adds, and the map then holds the pose there (0: off). SITL two_floor_loops_large seed 1: max estimate error 0.40 m, return 0.19 m with it; without it the estimate left by 0.6 m on floor 1 and the vehicle hit a wall. Short carried loop ATE 14.2 cm (off: 18.1); but the full carried route 262 cm (off: 159), docs/bench_fragments/front_end_range.md", "m", ge=0.0)
+    integrate_gap_m: float = param(3.0, "with integrate_max_std_m: integrate anyway once the pose is this far from the last integrated one (the map must grow)", "m", ge=0.0)
     integrate_max_range_m: float = param(0.0, "integrate only end points this close (0: max_range_m); matching still uses max_range_m", "m", ge=0.0)
     map_margin_m: float = param(0.5, "extra cost-map border around the reach of the scan", "m", ge=0.0)
     integrate_distance_m: float = param(0.1, "integrate a scan once the pose moved this far from the last integrated one", "m", ge=0.0)
@@ -129,14 +135,14 @@ class SlamUpdate:
     integrated: bool
 
 
-def crop_cost_map(layer: Layer, centre_xy_m: np.ndarray, half_m: float, occupied_logodds: float) -> CostMap | None:
-    """Cost map of the layer's obstacles in the square of half-side ``half_m`` around the centre,
-    clipped to the grid (None when the grid is empty or the square misses it)."""
+def crop_cost_map(layer: Layer, lo_xy_m: np.ndarray, hi_xy_m: np.ndarray, occupied_logodds: float) -> CostMap | None:
+    """Cost map of the layer's obstacles in the box ``lo_xy_m`` .. ``hi_xy_m`` (map frame, m),
+    clipped to the grid (None when the grid is empty or the box misses it)."""
     g = layer.grid
     if g.shape[0] == 0:
         return None
-    lo = np.maximum(centre_xy_m - half_m, g.origin_xy_m)
-    hi = np.minimum(centre_xy_m + half_m, g.origin_xy_m + np.array(g.shape[::-1]) * g.resolution_m - 1e-6)
+    lo = np.maximum(np.asarray(lo_xy_m, float), g.origin_xy_m)
+    hi = np.minimum(np.asarray(hi_xy_m, float), g.origin_xy_m + np.array(g.shape[::-1]) * g.resolution_m - 1e-6)
     if np.any(hi <= lo):
         return None
     crop, origin = g.crop(lo, hi)
@@ -203,6 +209,15 @@ def fused_pose(pred_xy_psi: np.ndarray, pred_cov: np.ndarray, z_xy_psi: np.ndarr
     return out
 
 
+def fused_covariance(pred_cov: np.ndarray, z_cov: np.ndarray) -> np.ndarray:
+    """The posterior covariance of :func:`fused_pose` (3x3)."""
+    P = np.asarray(pred_cov, dtype=float)
+    if not np.all(np.isfinite(P)):
+        return np.asarray(z_cov, dtype=float).copy()
+    out = P - P @ np.linalg.solve(P + z_cov, P)
+    return 0.5 * (out + out.T)
+
+
 class OnlineSlam:
     """The pipeline's SLAM hook (see the module docstring). ``layers`` is the map."""
 
@@ -218,10 +233,10 @@ class OnlineSlam:
             refine_max_shift_m=max(cfg.window_xy_m, 0.05)))
         self.keyframes: list[SlamKeyframe] = []
         self.updates: list[SlamUpdate] = []
-        self.counts = {"scans": 0, "updates": 0, "corrections": 0, "low_score": 0, "integrated": 0, "no_layer": 0}
+        self.counts = {"scans": 0, "updates": 0, "corrections": 0, "low_score": 0, "integrated": 0, "no_layer": 0, "cost_maps": 0, "uncertain": 0}
         self._n = 0
         self._image: tuple[float, object] | None = None
-        self._cost: tuple[int, np.ndarray, float, CostMap | None] | None = None  # (layer id, centre, t_s, map)
+        self._cost: tuple[int, np.ndarray, np.ndarray, float, CostMap | None] | None = None  # (layer id, box lo, box hi, t_s, map)
         self._last_integrated: dict[int, tuple[float, np.ndarray]] = {}  # layer id -> (t_s, pose)
         if not localise_only:
             self.map.select(0.0)  # the take-off floor
@@ -273,10 +288,14 @@ class OnlineSlam:
             # the map pose is EKF 1's posterior (the correction is of this very scan): a match
             # sliding along a corridor moves it only as far as its covariance allows
             pose = fused_pose(pred, estimate.pose_cov_xy_psi, z, cov)
+            post_cov = fused_covariance(estimate.pose_cov_xy_psi, cov)
+        else:
+            post_cov = np.asarray(estimate.pose_cov_xy_psi, dtype=float)
         bootstrap = z is pred and cov is None and np.isnan(score)  # too few obstacles on the layer to match
         integrate = (not self.localise_only and abs(vz) <= self.cfg.max_integrate_vz_m_s
                      and (matched or bootstrap or not self.cfg.integrate_matched_only)
-                     and self._wants_integration(float(step.t_s), layer, pose))
+                     and self._wants_integration(float(step.t_s), layer, pose)
+                     and (bootstrap or self._confident(layer, pose, post_cov)))
         if integrate:
             v = self.cfg.integrate_voxel_m
             ip = pts
@@ -304,27 +323,64 @@ class OnlineSlam:
         return (math.hypot(d[0], d[1]) >= cfg.integrate_distance_m or abs(d[2]) >= math.radians(cfg.integrate_angle_deg)
                 or t_s - last[0] >= cfg.integrate_interval_s)
 
+    def _confident(self, layer: Layer, pose: np.ndarray, cov: np.ndarray) -> bool:
+        """The pose is sure enough to write the map (``integrate_max_std_m``), or the map must grow."""
+        cfg = self.cfg
+        if cfg.integrate_max_std_m <= 0:
+            return True
+        c2 = np.asarray(cov, dtype=float)[:2, :2]
+        if not np.all(np.isfinite(c2)) or math.sqrt(max(float(np.linalg.eigvalsh(c2)[-1]), 0.0)) <= cfg.integrate_max_std_m:
+            return True
+        last = self._last_integrated.get(layer.id)
+        if last is None or math.hypot(*(pose[:2] - last[1][:2])) >= cfg.integrate_gap_m:
+            return True
+        self.counts["uncertain"] += 1
+        return False
+
     def invalidate_cost_map(self) -> None:
         """Drop the cached cost map (a layer was re-rendered, e.g. after a loop closure)."""
         self._cost = None
 
-    def cost_map(self, t_s: float, layer: Layer, centre_xy_m: np.ndarray) -> CostMap | None:
+    def cost_map(self, t_s: float, layer: Layer, centre_xy_m: np.ndarray, reach_xy_m: np.ndarray | None = None) -> CostMap | None:
         """The cost map around ``centre_xy_m`` on ``layer``: cached (the matcher then reuses its
-        branch-and-bound pyramid) until the pose leaves ``cost_map_refresh_m`` of its centre, it
-        is ``cost_map_refresh_s`` old, or the layer changes. It covers ``max_range_m`` + window
-        + margin + refresh distance around its centre."""
+        branch-and-bound pyramid) until it is ``cost_map_refresh_s`` old, the layer changes, or
+        the scan leaves it. With ``reach_xy_m`` (the scan's end points in the map frame at the
+        prediction) it covers their bounding box plus window + margin + refresh distance, and a
+        scan whose box (plus window + margin) is not inside it rebuilds it: along a corridor a
+        strip, not the square of ``max_range_m`` (30 m: 64 x 64 m, 80 ms a rebuild). Without
+        ``reach_xy_m``, the square of ``max_range_m`` + window + margin + refresh distance,
+        rebuilt when the pose is ``cost_map_refresh_m`` from its centre."""
         cfg = self.cfg
         c = self._cost
-        if (c is None or c[0] != layer.id or float(np.hypot(*(centre_xy_m - c[1]))) > cfg.cost_map_refresh_m
-                or t_s - c[2] >= cfg.cost_map_refresh_s or t_s < c[2]):
-            half = cfg.max_range_m + cfg.window_xy_m + cfg.map_margin_m + cfg.cost_map_refresh_m
-            cm = crop_cost_map(layer, np.asarray(centre_xy_m, float), half, cfg.occupied_logodds)
-            self._cost = c = (layer.id, np.asarray(centre_xy_m, float).copy(), t_s, cm)
-        return c[3]
+        centre = np.asarray(centre_xy_m, float)
+        pad = cfg.window_xy_m + cfg.map_margin_m
+        if reach_xy_m is not None and len(reach_xy_m):
+            r_lo = np.minimum(reach_xy_m.min(0), centre) - pad
+            r_hi = np.maximum(reach_xy_m.max(0), centre) + pad
+        else:
+            r_lo = r_hi = None
+        stale = c is None or c[0] != layer.id or t_s - c[3] >= cfg.cost_map_refresh_s or t_s < c[3]
+        if not stale:
+            if r_lo is not None:
+                stale = bool(np.any(r_lo < c[1]) or np.any(r_hi > c[2]))
+            else:
+                stale = float(np.hypot(*(centre - 0.5 * (c[1] + c[2])))) > cfg.cost_map_refresh_m
+        if stale:
+            if r_lo is not None:
+                lo, hi = r_lo - cfg.cost_map_refresh_m, r_hi + cfg.cost_map_refresh_m
+            else:
+                half = cfg.max_range_m + pad + cfg.cost_map_refresh_m
+                lo, hi = centre - half, centre + half
+            cm = crop_cost_map(layer, lo, hi, cfg.occupied_logodds)
+            self.counts["cost_maps"] += 1
+            self._cost = c = (layer.id, lo, hi, t_s, cm)
+        return c[4]
 
     def _match(self, t_s: float, layer: Layer, pts: np.ndarray, pred: np.ndarray):
         cfg = self.cfg
-        cm = self.cost_map(t_s, layer, pred[:2])
+        c, s = math.cos(pred[2]), math.sin(pred[2])
+        reach = pts @ np.array([[c, s], [-s, c]]) + pred[:2]  # the scan in the map frame at the prediction
+        cm = self.cost_map(t_s, layer, pred[:2], reach)
         if cm is None or cm.n_obstacles < cfg.min_map_obstacles:
             return pred, None, float("nan"), False
         search = adaptive_voxel_filter(pts, cfg.search_min_points, cfg.search_max_voxel_m)
