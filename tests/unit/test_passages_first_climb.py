@@ -200,7 +200,7 @@ def main(argv=None) -> int:
     import argparse
     import time
 
-    from companion.planning.planner_server import PlannerServer
+    from tools.bench.cross_floor_timing import print_rows, time_queries
     from tests.unit.test_passages_flight import to_map, truth_cspace
 
     ap = argparse.ArgumentParser(description=main.__doc__)
@@ -212,7 +212,6 @@ def main(argv=None) -> int:
     print(f"flight (15 s of data, floor 0 only): {time.perf_counter() - t0:.1f} s wall")
     pc, budget = PlanningConfig(), a.budget_ms / 1e3
     truth = truth_cspace()
-    first = RrtStarConfig(stop_after_solution=1, max_iterations=6000)
     print(f"{'':52s} {'ok':>5s} {'median ms':>10s} {'p90 ms':>8s} {'max ms':>8s} {'median it.':>10s}")
     for label, s_b, g_b in (("straight up under the hole", np.array([*UNDER, 1.2]), np.array([*UNDER, 4.7])),
                             ("corridor (24.5, 10) floor 0 -> floor 1", np.array([24.5, 10.0, 1.2]), np.array([24.5, 10.0, 4.7]))):
@@ -226,25 +225,8 @@ def main(argv=None) -> int:
             ms.append((time.perf_counter() - t1) * 1e3)
         csp = build_cspace(snaps, pc.map, cover, (start[2], goal[2]), pc.map.planning_margin_m)
         print(f"query {label}: snapshot + build_cspace (provisional floor) median {np.median(ms):.0f} ms")
-        rows = {}
-        for name, (space, s, g) in {"companion map, provisional floor 1": (cs, start, goal), "true building map": (truth, s_b, g_b)}.items():
-            for tag, rc, stop in (("first", first, False), ("budget", pc.server.rrt, True)):
-                out = []
-                for k in range(a.trials):
-                    t1 = time.perf_counter()
-                    res = RrtStar(rc).plan(space, s, g, np.random.default_rng(k), (lambda: time.perf_counter() - t1 > budget) if stop else None)
-                    out.append((res.ok, (time.perf_counter() - t1) * 1e3, res.iterations))
-                rows[f"{name}: {tag}"] = out
-        out = []
-        for k in range(a.trials):
-            t1 = time.perf_counter()
-            plan = PlannerServer(pc.server, np.random.default_rng(k)).plan_path(
-                0.0, start * [1, 1, -1], goal * [1, 1, -1], cs, lambda: time.perf_counter() - t1 > budget, csp)
-            out.append((plan is not None, (time.perf_counter() - t1) * 1e3, np.nan))
-        rows["companion map: server plan_path, budget"] = out
-        for name, v in rows.items():
-            ok, t_ms, it = (np.array([x[i] for x in v], float) for i in range(3))
-            print(f"  {name:50s} {ok.mean():5.0%} {np.median(t_ms):10.0f} {np.percentile(t_ms, 90):8.0f} {t_ms.max():8.0f} {np.median(it):10.0f}")
+        spaces = {"companion map, provisional floor 1": (cs, start, goal), "true building map": (truth, s_b, g_b)}
+        print_rows(time_queries(spaces, pc.server, budget, a.trials, start, goal, cs, csp))
     return 0
 
 

@@ -22,7 +22,7 @@ from companion.config import CompanionConfig
 from companion.link.planner_io import PlannerNode
 from companion.pipeline import OdometryOutput, Pipeline
 from companion.planning.map_cspace import build_cspace, snapshot_layers
-from companion.planning.planner_server import COLS, ROWS, PlannerServer
+from companion.planning.planner_server import COLS, ROWS
 from companion.planning.planning_config import PlanningConfig
 from companion.planning.rrt_star import RrtStar, RrtStarConfig
 from companion.slam.online_slam import OnlineSlam
@@ -220,6 +220,8 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--budget-ms", type=float, default=500.0, help="wall-clock budget per query (PlanningConfig.budget_s)")
     a = ap.parse_args(argv)
+    from tools.bench.cross_floor_timing import print_rows, time_queries
+
     t0 = time.perf_counter()
     pipe, slam, r, t = fly()
     fit = (r, t)
@@ -227,7 +229,6 @@ def main(argv=None) -> int:
     budget = a.budget_ms / 1e3
     pc = PlanningConfig()
     truth = truth_cspace()
-    first = RrtStarConfig(stop_after_solution=1, max_iterations=6000)
     print(f"budget {a.budget_ms:.0f} ms; {a.trials} seeds; 'first': RRT* to its first solution (<= 6000 iterations, "
           "no clock), 'budget': the server's RRT* settings within the budget")
     print(f"{'':58s} {'ok':>5s} {'median ms':>10s} {'p90 ms':>8s} {'max ms':>8s} {'median it.':>10s}")
@@ -247,25 +248,7 @@ def main(argv=None) -> int:
         print(f"query {label} floor 0 at 1.2 m -> floor 1 at 4.7 m; snapshot + build_cspace: median {np.median(cs_ms):.0f} ms")
         spaces = {"companion map, learnt passage": (cs, start, goal), "companion map, true hole": (cs_true_hole, start, goal),
                   "true building map": (truth, s_b, g_b)}
-        rows = {}
-        for name, (space, s, g) in spaces.items():
-            for tag, rc, stop in (("first", first, False), ("budget", pc.server.rrt, True)):
-                out = []
-                for k in range(a.trials):
-                    t1 = time.perf_counter()
-                    res = RrtStar(rc).plan(space, s, g, np.random.default_rng(k), (lambda: time.perf_counter() - t1 > budget) if stop else None)
-                    out.append((res.ok, (time.perf_counter() - t1) * 1e3, res.iterations))
-                rows[f"{name}: {tag}"] = out
-        out = []
-        for k in range(a.trials):
-            t1 = time.perf_counter()
-            plan = PlannerServer(pc.server, np.random.default_rng(k)).plan_path(
-                0.0, start * [1, 1, -1], goal * [1, 1, -1], cs, lambda: time.perf_counter() - t1 > budget, csp)
-            out.append((plan is not None, (time.perf_counter() - t1) * 1e3, np.nan))
-        rows["companion map: server plan_path (RRT* + QP), budget"] = out
-        for name, v in rows.items():
-            ok, ms, it = (np.array([x[i] for x in v], float) for i in range(3))
-            print(f"  {name:56s} {ok.mean():5.0%} {np.median(ms):10.0f} {np.percentile(ms, 90):8.0f} {ms.max():8.0f} {np.median(it):10.0f}")
+        print_rows(time_queries(spaces, pc.server, budget, a.trials, start, goal, cs, csp))
     return 0
 
 
