@@ -22,6 +22,11 @@ Per scan:
    overlap (paired fraction of the scan's points) falls below a threshold; after repeated match
    failures the odometry re-anchors on the predicted pose.
 
+With the accelerometer given, step 3's translation comes from the inertial velocity filter
+(:class:`~companion.estimation.inertial_velocity.InertialVelocityKF`: levelled accelerometer, rotor
+drag, fused only along the directions a match observes), so a featureless corridor keeps its
+along-corridor motion on the IMU.
+
 A slow gyro yaw-rate bias is estimated from the ICP yaw increments (scalar Kalman filter), so the
 motion prior and the between-scan prediction do not drift with it.
 
@@ -38,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.estimation.icp import Icp, IcpConfig, IcpResult, ReferenceScan, downsample_by_arc
+from companion.estimation.inertial_velocity import InertialVelocityKF, rot2 as _rot2
 from companion.estimation.scan_projection import ProjectedScan, ScanProjector
 from floorhop.config import Section, param
 from floorhop.geometry import se2_between, se2_compose, wrap_angle
@@ -74,6 +80,8 @@ class LaserOdometryConfig(Section):
     drag_c_sigma_1_s: float = param(0.3, "inertial velocity filter: initial std of the drag over mass", "1/s", ge=0.0)
     drag_c_walk: float = param(0.002, "inertial velocity filter: random walk of the drag over mass", "1/s/sqrt(s)", ge=0.0)
     drag_sigma_m_s2: float = param(0.05, "inertial velocity filter: std of the drag model per scan interval (noise, vibration, rotor-speed changes)", "m/s^2", ge=1e-4)
+    drag_learn_velocity_sigma_m_s: float = param(0.05, "inertial velocity filter: the drag over mass is learnt only while the velocity's std is below this (the matches observe it), never from the filter's own inertial velocity", "m/s", ge=1e-4)
+    drag_significance: float = param(3.0, "inertial velocity filter: the drag measures the velocity only once the learnt drag over mass exceeds this many of its std (a vehicle without drag never does)", "", ge=0.0)
     drag_bias_walk_m_s3: float = param(0.01, "inertial velocity filter: random walk of the drag measurement's bias (accelerometer bias, wind)", "m/s^2/sqrt(s)", ge=0.0)
     inertial_prior_floor_m: float = param(0.005, "translation std added to every motion prior when the inertial velocity filter predicts it (a weak prior lets the match slide along a corridor by millimetres a scan)", "m", ge=1e-4)
     match_gate_sigma: float = param(5.0, "inertial velocity filter: a match this many std off the prediction is a slip (position follows, velocity kept)", "", ge=1.0)
@@ -113,123 +121,6 @@ def compose_jacobians(a, b) -> tuple[np.ndarray, np.ndarray]:
     return Ja, Jb
 
 
-def _rot2(psi: float) -> np.ndarray:
-    c, s = math.cos(psi), math.sin(psi)
-    return np.array([[c, -s], [s, c]])
-
-
-class InertialVelocityKF:
-    """Horizontal position, velocity (odometry frame) and accelerometer bias (level body frame: an
-    attitude bias tilts gravity into the horizontal) from the accelerometer and the directions a
-    scan match observed. State ``[p (2), v (2), b (2)]``.
-
-    Predict: ``a = R(psi) (f - b)`` with ``f`` the mean level-frame horizontal specific force over
-    the step (x fwd, y right; gravity has no horizontal component), ``p += v dt + a dt^2 / 2``,
-    ``v += a dt``. Update: the matched position ``z`` with the match's own information ``I``
-    (2x2, odometry frame, without the motion prior), one scalar update per eigen-direction of
-    ``I`` with more than ``info_floor`` (an along-corridor direction has none: there the filter
-    keeps its inertial prediction instead of its own prediction fed back by the match). A
-    direction more than ``gate`` std off is a slip: the position follows, the velocity is kept.
-
-    Rotor drag (:meth:`update_drag`): a multirotor's accelerometer does not see gravity in its
-    body x/y, only the drag, ``f_body_xy = -c v_body + d`` (Leishman et al., "Quadrotors and
-    accelerometers", IEEE CSM 2014), ``d`` a bias and ``c`` the drag over mass, both estimated
-    (state ``[p, v, b, d (2), c]``; ``c`` is learnt while the matches observe the velocity, so a
-    vehicle, or a simulation, without drag ends with ``c`` near zero and no information).
-    That is a velocity measurement independent of any attitude estimate: without it the filter
-    levels the accelerometer with the autopilot's attitude, which itself fuses the velocity sent
-    to it, so along a long featureless corridor the two filters could agree on a wrong velocity.
-    """
-
-    def __init__(self, accel_noise: float, bias_walk: float, bias_sigma: float, pos_sigma: float,
-                 info_floor: float, gate: float, drag_bias_walk: float = 0.0, drag_bias_sigma: float = 0.1,
-                 drag_c0: float = 0.0, drag_c_sigma: float = 0.0, drag_c_walk: float = 0.0):
-        self.qa, self.qb, self.qd, self.qc = accel_noise ** 2, bias_walk ** 2, drag_bias_walk ** 2, drag_c_walk ** 2
-        self.pos_var, self.info_floor, self.gate2 = pos_sigma ** 2, info_floor, gate ** 2
-        self.x = np.zeros(9)
-        self.x[8] = drag_c0
-        self.P = np.diag([0.0, 0.0, 0.5 ** 2, 0.5 ** 2, bias_sigma ** 2, bias_sigma ** 2,
-                          drag_bias_sigma ** 2, drag_bias_sigma ** 2, drag_c_sigma ** 2])
-        self.started = False
-        self.slips = 0
-        self.drag_rejected = 0
-
-    def start(self, p_xy, v_xy, v_sigma: float = 0.5) -> None:
-        self.x[:2], self.x[2:4] = p_xy, v_xy
-        self.P[:4, :] = self.P[:, :4] = 0.0
-        self.P[2, 2] = self.P[3, 3] = v_sigma ** 2
-        self.started = True
-
-    def predict(self, dt: float, f_level_xy, psi: float) -> None:
-        if dt <= 0:
-            return
-        R = _rot2(psi)
-        a = R @ (np.asarray(f_level_xy, float) - self.x[4:6])
-        self.x[:2] += self.x[2:4] * dt + 0.5 * a * dt * dt
-        self.x[2:4] += a * dt
-        F = np.eye(9)
-        F[0:2, 2:4] = np.eye(2) * dt
-        F[0:2, 4:6] = -0.5 * R * dt * dt
-        F[2:4, 4:6] = -R * dt
-        Q = np.zeros((9, 9))
-        Q[0:2, 0:2] = np.eye(2) * self.qa * dt ** 3 / 3
-        Q[0:2, 2:4] = Q[2:4, 0:2] = np.eye(2) * self.qa * dt ** 2 / 2
-        Q[2:4, 2:4] = np.eye(2) * self.qa * dt
-        Q[4:6, 4:6] = np.eye(2) * self.qb * dt
-        Q[6:8, 6:8] = np.eye(2) * self.qd * dt
-        Q[8, 8] = self.qc * dt
-        self.P = F @ self.P @ F.T + Q
-
-    def update_drag(self, f_body_xy, psi: float, sigma: float) -> bool:
-        """Fuse the mean body-frame horizontal specific force ``f_body_xy`` (m/s^2, x fwd, y right)
-        as the drag of the current velocity (heading ``psi``); gated at ``gate``."""
-        Rt = _rot2(psi).T
-        vb = Rt @ self.x[2:4]
-        c = self.x[8]
-        pred = -c * vb + self.x[6:8]
-        H = np.zeros((2, 9))
-        H[:, 2:4] = -c * Rt
-        H[:, 6:8] = np.eye(2)
-        H[:, 8] = -vb
-        nu = np.asarray(f_body_xy, float) - pred
-        S = H @ self.P @ H.T + np.eye(2) * sigma ** 2
-        if float(nu @ np.linalg.solve(S, nu)) > 2.0 * self.gate2:
-            self.drag_rejected += 1
-            return False
-        K = self.P @ H.T @ np.linalg.inv(S)
-        self.x += K @ nu
-        self.P = (np.eye(9) - K @ H) @ self.P
-        self.P = 0.5 * (self.P + self.P.T)
-        return True
-
-    def update(self, z_xy, info_xy: np.ndarray) -> int:
-        """Fuse a matched position; returns how many directions were observed."""
-        lam, U = np.linalg.eigh(0.5 * (info_xy + info_xy.T))
-        n = 0
-        for k in range(2):
-            if not lam[k] > self.info_floor:
-                continue
-            h = np.zeros(9)
-            h[:2] = U[:, k]
-            nu = float(U[:, k] @ (np.asarray(z_xy, float) - self.x[:2]))
-            Ph = self.P @ h
-            S = float(h @ Ph) + 1.0 / lam[k] + self.pos_var
-            n += 1
-            if nu * nu > self.gate2 * S:  # a slip: follow it with the position only
-                self.slips += 1
-                self.x[:2] += nu * h[:2]
-                continue
-            K = Ph / S
-            self.x += K * nu
-            self.P -= np.outer(K, Ph)
-        self.P = 0.5 * (self.P + self.P.T)
-        return n
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return self.x[2:4].copy()
-
-
 class LaserOdometry:
     """Step object: ``process(...) -> OdometryStep`` once per scan (see module docstring)."""
 
@@ -259,7 +150,8 @@ class LaserOdometry:
         self.inertial = InertialVelocityKF(c.accel_noise_m_s2, c.accel_bias_walk_m_s3, c.accel_bias_sigma_m_s2,
                                            c.match_position_sigma_m, c.match_information_floor, c.match_gate_sigma,
                                            c.drag_bias_walk_m_s3, c.accel_bias_sigma_m_s2, c.drag_c0_1_s,
-                                           c.drag_c_sigma_1_s, c.drag_c_walk)
+                                           c.drag_c_sigma_1_s, c.drag_c_walk, c.drag_learn_velocity_sigma_m_s,
+                                           c.drag_significance)
 
     def reset(self, pose=(0.0, 0.0, 0.0)) -> None:
         """Start over at ``pose`` (odometry frame); the next scan becomes the keyframe."""
@@ -373,6 +265,8 @@ class LaserOdometry:
             self.pose, self.covariance, self.T_kf, self.C_kf = pose, cov, T, C
             if inertial and ok and result is not None:
                 kf.update(pose[:2], self._observed_information(result.information, float(self.kf_pose[2])))
+            elif inertial:
+                kf.observed_directions = 0  # no match fused: the next drag update must not learn c
             if self._wants_new_keyframe(ok, T, overlap, len(pts)):
                 drift = match_cov
                 self._set_keyframe(pts, pose, cov)
