@@ -7,12 +7,15 @@ estimated trajectory, error plots, altitude and floor over time, CPU share per m
 ``metrics.json`` with a pass or fail for each expectation.
 
 ``--mocap`` flies on the simulator's motion capture without a companion (the paper's Vicon
-baseline). ``--kill-companion-after-item K`` (mission item K reached, as MISSION_ITEM_REACHED
-says) or ``--kill-companion-at S`` (S simulated seconds after the mission started) SIGKILLs the
-companion to show the autopilot's failsafe: the run is then judged by the failsafe expectations
-of :mod:`mission.scenario_failsafe` (vision loss detected, hold, land as FH_VIS_LOSS_ACT /
-FH_VIS_HOLD_T say, landed and disarmed, no fly-away, no collision, mission interrupted) instead of
-the mission's, and the report says what happened, with simulated times.
+baseline; a scenario's ``companion:`` overrides are then ignored, with a warning and a
+``flight.json`` event). Otherwise the companion gets ``--set`` the start pose and the scenario's
+``companion:`` overrides (:func:`companion_args`). ``--kill-companion-after-item K`` (mission
+item K reached, as MISSION_ITEM_REACHED says) or ``--kill-companion-at S`` (S simulated seconds
+after the mission started) SIGKILLs the companion to show the autopilot's failsafe: the run is
+then judged by the failsafe expectations of :mod:`mission.scenario_failsafe` (vision loss
+detected, hold, land as FH_VIS_LOSS_ACT / FH_VIS_HOLD_T say, landed and disarmed, no fly-away, no
+collision, mission interrupted) instead of the mission's, and the report says what happened,
+with simulated times.
 
 ``planner: companion`` in the scenario sets COM_OBS_AVOID = 1 through MAVSDK before the mission
 starts (the autopilot then asks the companion for its path). Every report lists the autopilot's
@@ -63,6 +66,16 @@ def _failsafe_run(args) -> bool:
     return args.kill_companion_at is not None or args.kill_companion_after_item is not None
 
 
+def companion_args(sc, port_offset: int, zenoh: str, out: Path) -> list[str]:
+    """``floorhop companion`` arguments: links on the flight's ports, lockstep, recordings in
+    ``out/companion``, then ``--set`` the start pose and the scenario's ``companion:`` overrides."""
+    a = ["companion", "--mavlink", f"udpout:127.0.0.1:{14580 + port_offset}", "--zenoh", zenoh, "--lockstep",
+         "--out", str(out / "companion")]
+    for ov in sc.companion_overrides():
+        a += ["--set", ov]
+    return a
+
+
 def run(args) -> int:
     from mission.mavsdk_client import VehicleClient
     from mission.processes import Child, FlightSupervisor, SimWatch
@@ -96,6 +109,10 @@ def run(args) -> int:
     timeout = args.timeout or (sc.expect.max_duration_s or 600.0) * 2.0 + 120.0
     children: list[Child] = []
     result: dict = {"scenario": sc.name, "events": [], "planner": sc.planner}
+    if args.mocap and sc.companion:  # nothing to give them to: said in the log and in flight.json
+        note = f"companion: {', '.join(sc.companion)} ignored with --mocap (there is no companion)"
+        log.warning("%s: %s", sc.name, note)
+        result["events"].append({"t_wall_s": 0.0, "event": note})
     t_start = time.monotonic()
     v = None
     try:
@@ -105,12 +122,7 @@ def run(args) -> int:
         if not args.mocap:
             # the operator tells the companion its known take-off spot, so the scenario's map-frame
             # waypoints mean the same place to the estimate as to the building
-            companion = Child("companion", ["companion", "--mavlink", f"udpout:127.0.0.1:{14580 + n}", "--zenoh", zenoh,
-                                            "--lockstep", "--out", str(out / "companion"),
-                                            "--set", f"pipeline.start_north_m={sc.start.north_m!r}",
-                                            "--set", f"pipeline.start_east_m={sc.start.east_m!r}",
-                                            "--set", f"pipeline.start_yaw_deg={sc.start.yaw_deg!r}"],
-                              out / "logs" / "companion.log")
+            companion = Child("companion", companion_args(sc, n, zenoh, out), out / "logs" / "companion.log")
             children.append(companion)
         with VehicleClient(f"udpin://127.0.0.1:{14540 + n}", timeout_s=120.0) as v:
             v.wait_health(timeout_s=180.0)

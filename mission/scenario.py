@@ -1,7 +1,8 @@
 """Flight scenarios (pure): what to fly, where, under which conditions, and what must hold after.
 
 A scenario names a building, a start pose (north/east/floor/yaw), simulator overrides (wind,
-pushes, aerodynamic effects: ``floorhop sim --set`` keys), the mission (inline waypoints, or a
+pushes, aerodynamic effects: ``floorhop sim --set`` keys), companion overrides (e.g. online loop
+closure: ``floorhop companion --set`` keys), the mission (inline waypoints, or a
 ``.plan`` file), the mode of flight (``mission``: uploaded and flown by the autopilot in
 AUTO.MISSION; ``offboard``: the same route flown with offboard position targets) and
 expectations checked against the recorded flight. The paper's experiments (Shen, Michael, Kumar,
@@ -110,6 +111,7 @@ class Scenario:
     flight: str = "mission"
     description: str = ""
     sim: dict = field(default_factory=dict)  # dotted SimConfig key -> value
+    companion: dict = field(default_factory=dict)  # dotted CompanionConfig key -> value
     planner: str = "autopilot"  # "companion": COM_OBS_AVOID = 1, the autopilot asks the companion for paths
     source: str = "<scenario>"
     lines: dict = field(default_factory=dict, compare=False)  # top-level key -> line
@@ -129,6 +131,16 @@ class Scenario:
         out = [f"world={self.building}", f"start.north_m={s.north_m!r}", f"start.east_m={s.east_m!r}",
                f"start.floor={s.floor}", f"start.yaw_deg={s.yaw_deg!r}"]
         out += [f"{k}={override_value(v)}" for k, v in self.sim.items()]
+        return out
+
+    def companion_overrides(self) -> list[str]:
+        """``floorhop companion --set`` values: the known take-off spot (so the scenario's
+        map-frame waypoints mean the same place to the estimate as to the building), then the
+        scenario's ``companion:`` overrides."""
+        s = self.start
+        out = [f"pipeline.start_north_m={s.north_m!r}", f"pipeline.start_east_m={s.east_m!r}",
+               f"pipeline.start_yaw_deg={s.yaw_deg!r}"]
+        out += [f"{k}={override_value(v)}" for k, v in self.companion.items()]
         return out
 
     def route(self, building) -> "Route":
@@ -318,7 +330,7 @@ def plan_of(scenario: Scenario, building) -> MissionPlan:
 
 
 def override_value(v) -> str:
-    """A value written as ``floorhop sim --set key=value`` parses it back (YAML flow style)."""
+    """A value written as ``floorhop sim/companion --set key=value`` parses it back (YAML flow style)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (list, tuple)):

@@ -14,6 +14,8 @@ down_m or alt_m``). Lines come from PyYAML's composer nodes. The format::
                                            # path (TRAJECTORY_REPRESENTATION_WAYPOINTS); missions only
     sim:                                   # floorhop sim --set overrides, nested or dotted keys
       vehicle.aero.wind.mean_ned_m_s: [1.5, -1.0, 0.0]
+    companion:                             # floorhop companion --set overrides (CompanionConfig keys),
+      slam: {loop_closure: {enabled: true}}  # nested or dotted; ignored with fly --mocap
     mission:
       frame: local_ned                     # local_ned | relative_alt (inline waypoints)
       speed_m_s: 0.8                       # optional cruise speed (DO_CHANGE_SPEED)
@@ -55,7 +57,10 @@ log = logging.getLogger(__name__)
 
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
 _INT, _FLOAT, _STR, _BOOL, _NULL = (f"tag:yaml.org,2002:{t}" for t in ("int", "float", "str", "bool", "null"))
-_RESERVED_SIM_KEYS = ("world", "start")
+_RESERVED_SIM_KEYS = ("world", "start")  # a key equal to one of these or below it is refused
+# set by ``floorhop fly`` itself (start pose, links, lockstep): the scenario cannot override them
+_RESERVED_COMPANION_KEYS = ("pipeline.start_north_m", "pipeline.start_east_m", "pipeline.start_yaw_deg", "mavlink.url",
+                            "zenoh.connect", "zenoh.vehicle", "lockstep")
 
 
 def list_scenarios() -> list[str]:
@@ -174,17 +179,19 @@ class _Parser:
     # -- sections ----------------------------------------------------------------------------
     def scenario(self, root: Node) -> Scenario:
         m = _Map(self, root, "scenario", {"name": True, "description": False, "building": True, "start": True,
-                                          "flight": False, "planner": False, "sim": False, "mission": True,
-                                          "expect": False})
+                                          "flight": False, "planner": False, "sim": False, "companion": False,
+                                          "mission": True, "expect": False})
         lines = {k: m.line(k) for k in m.items}
         start = self.start(m["start"])
         sim = self.sim(m["sim"]) if "sim" in m else {}
+        companion = self.companion(m["companion"]) if "companion" in m else {}
         sc = Scenario(name=self.string(m, "name", "scenario"), building=self.string(m, "building", "scenario"),
                       start=start, mission=self.mission(m["mission"]),
                       expect=self.expect(m["expect"]) if "expect" in m else Expectations(),
                       flight=self.string(m, "flight", "scenario", "mission", FLIGHT_MODES),
                       planner=self.string(m, "planner", "scenario", "autopilot", PLANNERS),
-                      description=self.string(m, "description", "scenario", ""), sim=sim, source=self.src, lines=lines)
+                      description=self.string(m, "description", "scenario", ""), sim=sim, companion=companion,
+                      source=self.src, lines=lines)
         if sc.planner == "companion" and sc.flight != "mission":
             self.fail(m["planner"], "scenario", "planner: companion needs flight: mission (the autopilot asks the "
                       "companion for paths only in AUTO.MISSION)")
@@ -260,25 +267,46 @@ class _Parser:
     def sim(self, node: Node) -> dict:
         """Nested or dotted keys -> {dotted key: value}, each checked against the simulator's configuration."""
         from autopilot_sim.config import SimConfig
+
+        return self.overrides(node, "sim", SimConfig, _RESERVED_SIM_KEYS, "simulator",
+                              "is set by the scenario's building/start, not under sim")
+
+    def companion(self, node: Node) -> dict:
+        """Nested or dotted keys -> {dotted key: value}, each checked against the companion's
+        configuration (``companion.config.CompanionConfig``): a typo is refused at load."""
+        from companion.config import CompanionConfig
+
+        return self.overrides(node, "companion", CompanionConfig, _RESERVED_COMPANION_KEYS, "companion",
+                              "is set by floorhop fly (start pose, links, lockstep), not under companion")
+
+    def overrides(self, node: Node, w: str, model, reserved: tuple[str, ...], what: str, why: str) -> dict:
+        """``--set`` overrides of ``model`` from a mapping (nested or dotted keys): {dotted key: value}."""
         from floorhop.config import load_config
 
         out: dict = {}
 
         def walk(n: Node, prefix: str) -> None:
             if not isinstance(n, MappingNode):
-                self.fail(n, "sim", f"must be a mapping of simulator settings (got {_kind(n)})")
+                self.fail(n, w, f"must be a mapping of {what} settings (got {_kind(n)})")
             for knode, vnode in n.value:
+                if not (isinstance(knode, ScalarNode) and str(knode.value).strip()):
+                    self.fail(knode, w, f"keys must be setting names (got {_kind(knode)})")
                 key = prefix + str(knode.value)
-                if key.split(".")[0] in _RESERVED_SIM_KEYS:
-                    self.fail(knode, "sim", f"{key} is set by the scenario's building/start, not under sim")
+                if any(key == r or key.startswith(r + ".") for r in reserved):
+                    self.fail(knode, w, f"{key} {why}")
                 if isinstance(vnode, MappingNode):
+                    if not vnode.value:
+                        self.fail(vnode, w, f"{key}: an empty mapping sets nothing")
                     walk(vnode, key + ".")
                     continue
                 value = self._c.construct_object(vnode, deep=True)
+                if key in out:
+                    self.fail(knode, w, f"{key} is given twice")
                 try:
-                    load_config(SimConfig, None, [f"{key}={override_value(value)}"])
+                    load_config(model, None, [f"{key}={override_value(value)}"])
                 except ConfigError as e:
-                    self.fail(knode, "sim", f"{key}: {e}")
+                    reason = str(e).removeprefix(f"{key}: ")  # the config names the key too
+                    self.fail(knode, w, f"{key}: {reason}")
                 out[key] = value
 
         walk(node, "")

@@ -152,6 +152,44 @@ def test_option_combinations_that_cannot_fly_are_refused_before_anything_starts(
     assert not (tmp_path / "o").exists()
 
 
+def test_companion_args_carry_the_start_pose_and_the_scenarios_companion_key(tmp_path):
+    from companion import app
+
+    sc = parse_scenario(SCENARIO % ("mission", "companion:\n  slam: {loop_closure: {enabled: true}}\n"
+                                    "  odometry.keyframe_distance_m: 0.35"), "s.yaml")
+    a = fly.companion_args(sc, 40, "tcp/127.0.0.1:7487", tmp_path)
+    assert a[0] == "companion" and a[-8:] == ["--set", "pipeline.start_east_m=3.0", "--set", "pipeline.start_yaw_deg=0.0",
+                                              "--set", "slam.loop_closure.enabled=true",
+                                              "--set", "odometry.keyframe_distance_m=0.35"]
+    # the companion's own command line takes them: what it will fly with
+    p = argparse.ArgumentParser()
+    app.add_arguments(p)
+    cfg = app.build_config(p.parse_args(a[1:]))
+    assert cfg.slam.loop_closure.enabled is True and cfg.odometry.keyframe_distance_m == pytest.approx(0.35)
+    assert (cfg.pipeline.start_north_m, cfg.pipeline.start_east_m) == (4.0, 3.0)
+    assert cfg.mavlink.url == "udpout:127.0.0.1:14620" and cfg.lockstep.enabled is True
+    assert cfg.zenoh.connect == ["tcp/127.0.0.1:7487"]
+
+
+def test_companion_key_is_ignored_with_mocap_and_says_so(tmp_path, monkeypatch, caplog):
+    started = []
+
+    class NoChild:
+        def __init__(self, name, argv, log_path):
+            started.append(name)
+            raise RuntimeError("not started in a unit test")
+
+    monkeypatch.setattr(processes, "Child", NoChild)
+    sc = tmp_path / "s.yaml"
+    sc.write_text(SCENARIO % ("mission", "companion: {slam.loop_closure.enabled: true}"))
+    with caplog.at_level("WARNING", logger="mission.fly"), pytest.raises(RuntimeError, match="not started"):
+        fly.run(parsed(str(sc), "--mocap", "--out", str(tmp_path / "o")))
+    assert started == ["sim"]
+    assert "slam.loop_closure.enabled ignored with --mocap" in caplog.text
+    events = json.loads((tmp_path / "o" / "flight.json").read_text())["events"]
+    assert any("slam.loop_closure.enabled ignored with --mocap" in e["event"] for e in events)
+
+
 # --- supervision of a running flight ------------------------------------------------------------------
 class FakeWatch:
     def __init__(self):

@@ -199,6 +199,36 @@ def test_sim_overrides_reach_the_simulator_config():
     assert cfg.vehicle.aero.wind.gust_std_m_s == pytest.approx(0.6)
 
 
+def test_companion_overrides_reach_the_companion_config():
+    from companion.config import CompanionConfig
+
+    text = _replace("mission:\n", "companion:\n  slam: {loop_closure: {enabled: true, verify: {min_gap_keyframes: 25}}}\n"
+                    "  odometry.keyframe_distance_m: 0.35\nmission:\n")
+    sc = parse_scenario(text, "probe.yaml")
+    assert sc.companion == {"slam.loop_closure.enabled": True, "slam.loop_closure.verify.min_gap_keyframes": 25,
+                            "odometry.keyframe_distance_m": 0.35}
+    ov = sc.companion_overrides()
+    assert ov[:3] == ["pipeline.start_north_m=4.0", "pipeline.start_east_m=3.0", "pipeline.start_yaw_deg=0.0"]
+    assert ov[3:] == ["slam.loop_closure.enabled=true", "slam.loop_closure.verify.min_gap_keyframes=25",
+                      "odometry.keyframe_distance_m=0.35"]
+    cfg = load_config(CompanionConfig, None, ov)
+    assert cfg.slam.loop_closure.enabled is True and cfg.slam.loop_closure.verify.min_gap_keyframes == 25
+    assert cfg.odometry.keyframe_distance_m == pytest.approx(0.35) and cfg.pipeline.start_north_m == 4.0
+    # without the key: only the start pose, and the companion's defaults stand
+    plain = parse_scenario(LAB, "probe.yaml")
+    assert plain.companion == {} and len(plain.companion_overrides()) == 3
+    assert load_config(CompanionConfig, None, plain.companion_overrides()).slam.loop_closure.enabled is False
+
+
+def test_shipped_scenarios_companion_keys_are_valid_companion_settings():
+    from companion.config import CompanionConfig
+
+    for name in list_scenarios():
+        sc = load_scenario(name, check=False)
+        cfg = load_config(CompanionConfig, None, sc.companion_overrides())
+        assert cfg.pipeline.start_east_m == sc.start.east_m
+
+
 # ----------------------------------------------------------------------------------------------
 # broken scenarios: each refused with its line and reason
 
@@ -226,6 +256,19 @@ BROKEN = [
     ("mission:\n", "sim:\n  vehicle.aero.wind.mean_ned_m_s: [1, 2]\nmission:\n", 6, r"sim: vehicle.aero.wind.mean_ned_m_s"),
     ("mission:\n", "sim:\n  vehicle:\n    aero:\n      windy: true\nmission:\n", 8, r"sim: vehicle.aero.windy"),
     ("mission:\n", "sim:\n  start.north_m: 3\nmission:\n", 6, r"start.north_m is set by the scenario"),
+    ("mission:\n", "companion:\n  slam.loop_closure.enabeld: true\nmission:\n", 6,
+     r"companion: slam.loop_closure.enabeld: .*[Ee]xtra inputs"),
+    ("mission:\n", "companion:\n  slam:\n    loop_closure:\n      enabeld: true\nmission:\n", 8,
+     r"companion: slam.loop_closure.enabeld: .*[Ee]xtra inputs"),
+    ("mission:\n", "companion:\n  slam.loop_closure.enabled: maybe\nmission:\n", 6,
+     r"companion: slam.loop_closure.enabled: .*valid boolean"),
+    ("mission:\n", "companion:\n  slam: {keyframe_distance_m: -0.5}\nmission:\n", 6,
+     r"companion: slam.keyframe_distance_m: .*greater than or equal to 0"),
+    ("mission:\n", "companion:\n  pipeline:\n    start_north_m: 3\nmission:\n", 7,
+     r"pipeline.start_north_m is set by floorhop fly"),
+    ("mission:\n", "companion:\n  lockstep.enabled: false\nmission:\n", 6, r"lockstep.enabled is set by floorhop fly"),
+    ("mission:\n", "companion: [slam]\nmission:\n", 5, r"companion: must be a mapping of companion settings"),
+    ("mission:\n", "companion:\n  slam: {}\nmission:\n", 6, r"companion: slam: an empty mapping sets nothing"),
     ("  min_path_length_m: 7\n", "  min_path_length_m: 7\n  floors_visited: [zero]\n", 21, r"floors_visited must be a list"),
     ("  max_duration_s: 40\n", "  max_duration_s: 0\n", 19, r"max_duration_s must be > 0"),
     ("  max_duration_s: 40\n", "  max_duration_s: 40\n  max_fun: 1\n", 20, r"unknown key 'max_fun'"),
