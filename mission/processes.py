@@ -50,8 +50,9 @@ class Child:
             self.proc.wait()
         self._log.close()
 
-    def stop(self, grace_s: float = 10.0) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+    def stop(self, grace_s: float = 30.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code. The grace is long: on a loaded
+        2-core machine closing the Zenoh session and the recordings has taken more than 10 s."""
         for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             if not self.alive():
                 break

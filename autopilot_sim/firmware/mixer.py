@@ -128,6 +128,7 @@ class Mixer:
         t = [t[i] + yaw * my[i] for i in range(4)]
         _desaturate(t, my, 0.0, 1.0 + self.cfg.yaw_headroom_frac)
         _desaturate(t, mt, 0.0, 1.0, sign=-1)
+        _desaturate(t, my, 0.0, 1.0)  # what the collective could not absorb comes off the yaw, never off roll/pitch
         t = [0.0 if v < 0.0 else (1.0 if v > 1.0 else v) for v in t]
 
         e = self._eff

@@ -181,9 +181,12 @@ class ConfigurationSpace:
             return np.zeros(0, bool)
         step = step_m or 0.5 * self.res
         L = np.linalg.norm(B - a, axis=1)
-        n = max(2, int(np.ceil(L.max() / step)) + 1)
-        t = np.linspace(0.0, 1.0, n)
-        pts = a[None, None, :] + t[None, :, None] * (B - a)[:, None, :]
+        # each segment sampled exactly as on its own (segment_free): n_i points, the rest of the row
+        # repeats its end point, so a batch and a single check always agree
+        n_i = np.maximum(2, np.ceil(L / step).astype(np.int64) + 1)
+        n = int(n_i.max())
+        t = np.minimum(np.arange(n)[None, :] / (n_i - 1)[:, None], 1.0)
+        pts = a[None, None, :] + t[:, :, None] * (B - a)[:, None, :]
         return self.is_free(pts.reshape(-1, 3)).reshape(len(B), n).all(axis=1)
 
 

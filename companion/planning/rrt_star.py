@@ -231,7 +231,9 @@ def shortcut(cs: ConfigurationSpace, path: np.ndarray, rounds: int, rng: np.rand
         j, b = _point_at(p, cum, s2)
         if j <= i:
             continue
-        if cs.segment_free(a, b):
+        # the pieces left of the two cut edges are checked too: a sub-segment is sampled at other
+        # points than its edge was, so it is not free just because the edge was
+        if cs.segment_free(a, b) and cs.segment_free(p[i], a) and cs.segment_free(b, p[j + 1]):
             p = np.vstack([p[: i + 1], a, b, p[j + 1:]])
             # drop repeated points
             keep = np.ones(len(p), bool)

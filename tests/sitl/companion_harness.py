@@ -373,10 +373,12 @@ class Flight:
         except Exception:  # noqa: BLE001 - MAVSDK may already be gone
             pass
         finally:  # even on KeyboardInterrupt: never leave the processes behind
-            if self.companion is not None:
-                self.companion.stop()
+            # the simulator first: the flight is over, so the world stops with it (a companion slow
+            # to stop on a loaded machine must not leave the vehicle flying on without it)
             if self.sim is not None:
                 self.sim.stop()
+            if self.companion is not None:
+                self.companion.stop()
 
     # --- MAVLink taps (MAVSDK threads) --------------------------------------------------------
     def _on_attitude(self, msg, _user) -> None:
