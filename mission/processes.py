@@ -37,7 +37,8 @@ class Child:
         if env:
             full_env.update(env)
         self.proc = subprocess.Popen([sys.executable, "-m", "floorhop", *args], stdout=self._log,
-                                     stderr=subprocess.STDOUT, env=full_env, start_new_session=True)
+                                     stderr=subprocess.STDOUT, env=full_env, start_new_session=True,
+                                     preexec_fn=_default_sigint)
         log.info("started %s (pid %d): floorhop %s", name, self.proc.pid, " ".join(args))
 
     def alive(self) -> bool:
@@ -72,6 +73,13 @@ class Child:
             return "\n".join(self.log_path.read_text().splitlines()[-lines:])
         except OSError:
             return ""
+
+
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default, so Python installs its handler and
+    ``stop`` ends the child cleanly. A shell starts background jobs with SIGINT ignored, and an
+    ignored SIGINT is inherited: a ``floorhop fly`` run from ``cmd &`` could not stop its children."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def wait_until(pred, timeout_s: float, poll_s: float = 0.1) -> bool:
