@@ -53,7 +53,7 @@ class Child:
 
     def stop(self, grace_s: float = 30.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code. The grace is long: on a loaded
-        2-core machine closing the Zenoh session and the recordings has taken more than 10 s."""
+        2-core machine closing the Zenoh session and the recordings can take a while."""
         for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
             if not self.alive():
                 break
