@@ -200,7 +200,7 @@ def main(argv=None) -> int:
     import argparse
     import time
 
-    from tools.bench.cross_floor_timing import print_rows, time_queries
+    from tools.bench.cross_floor_timing import companion_spaces, print_rows, time_queries
     from tests.unit.test_passages_flight import to_map, truth_cspace
 
     ap = argparse.ArgumentParser(description=main.__doc__)
@@ -216,15 +216,8 @@ def main(argv=None) -> int:
     for label, s_b, g_b in (("straight up under the hole", np.array([*UNDER, 1.2]), np.array([*UNDER, 4.7])),
                             ("corridor (24.5, 10) floor 0 -> floor 1", np.array([24.5, 10.0, 1.2]), np.array([24.5, 10.0, 4.7]))):
         start, goal = to_map(s_b, fit), to_map(g_b, fit)
-        cover = np.array([start[:2], goal[:2]])
-        ms = []
-        for _ in range(3):
-            t1 = time.perf_counter()
-            snaps = snapshot_layers(slam.map)
-            cs = build_cspace(snaps, pc.map, cover, (start[2], goal[2]))
-            ms.append((time.perf_counter() - t1) * 1e3)
-        csp = build_cspace(snaps, pc.map, cover, (start[2], goal[2]), pc.map.planning_margin_m)
-        print(f"query {label}: snapshot + build_cspace (provisional floor) median {np.median(ms):.0f} ms")
+        _, cs, csp, ms = companion_spaces(slam.map, pc.map, start, goal)
+        print(f"query {label}: snapshot + build_cspace (provisional floor) median {ms:.0f} ms")
         spaces = {"companion map, provisional floor 1": (cs, start, goal), "true building map": (truth, s_b, g_b)}
         print_rows(time_queries(spaces, pc.server, budget, a.trials, start, goal, cs, csp))
     return 0

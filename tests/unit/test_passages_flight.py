@@ -220,7 +220,7 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--budget-ms", type=float, default=500.0, help="wall-clock budget per query (PlanningConfig.budget_s)")
     a = ap.parse_args(argv)
-    from tools.bench.cross_floor_timing import print_rows, time_queries
+    from tools.bench.cross_floor_timing import companion_spaces, print_rows, time_queries
 
     t0 = time.perf_counter()
     pipe, slam, r, t = fly()
@@ -236,16 +236,9 @@ def main(argv=None) -> int:
         s_b = np.array([s_b[0], s_b[1], 1.2])
         g_b = np.array([s_b[0], s_b[1], 4.7])
         start, goal = to_map(s_b, fit), to_map(g_b, fit)
-        cover = np.array([start[:2], goal[:2]])
-        cs_ms = []
-        for _ in range(3):
-            t1 = time.perf_counter()
-            snaps = snapshot_layers(slam.map)
-            cs = build_cspace(snaps, pc.map, cover, (start[2], goal[2]))
-            cs_ms.append((time.perf_counter() - t1) * 1e3)
-        csp = build_cspace(snaps, pc.map, cover, (start[2], goal[2]), pc.map.planning_margin_m)
-        cs_true_hole = build_cspace(with_true_hole(snaps, fit), pc.map, cover, (start[2], goal[2]))
-        print(f"query {label} floor 0 at 1.2 m -> floor 1 at 4.7 m; snapshot + build_cspace: median {np.median(cs_ms):.0f} ms")
+        snaps, cs, csp, cs_ms = companion_spaces(slam.map, pc.map, start, goal)
+        cs_true_hole = build_cspace(with_true_hole(snaps, fit), pc.map, np.array([start[:2], goal[:2]]), (start[2], goal[2]))
+        print(f"query {label} floor 0 at 1.2 m -> floor 1 at 4.7 m; snapshot + build_cspace: median {cs_ms:.0f} ms")
         spaces = {"companion map, learnt passage": (cs, start, goal), "companion map, true hole": (cs_true_hole, start, goal),
                   "true building map": (truth, s_b, g_b)}
         print_rows(time_queries(spaces, pc.server, budget, a.trials, start, goal, cs, csp))

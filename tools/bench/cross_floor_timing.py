@@ -14,10 +14,26 @@ import time
 
 import numpy as np
 
+from companion.planning.map_cspace import build_cspace, snapshot_layers
 from companion.planning.planner_server import PlannerServer
 from companion.planning.rrt_star import RrtStar, RrtStarConfig
 
 HEADER_COLUMNS = ("ok", "median ms", "p90 ms", "max ms", "median it.")
+
+
+def companion_spaces(mlmap, map_cfg, start, goal, repeats: int = 3):
+    """Snapshot + configuration space of the companion's map for start -> goal (map frame, up),
+    timed ``repeats`` times: (snapshots, space, space with the planning margin, median wall ms)."""
+    cover = np.array([start[:2], goal[:2]])
+    heights = (start[2], goal[2])
+    ms = []
+    for _ in range(repeats):
+        t1 = time.perf_counter()
+        snaps = snapshot_layers(mlmap)
+        cs = build_cspace(snaps, map_cfg, cover, heights)
+        ms.append((time.perf_counter() - t1) * 1e3)
+    csp = build_cspace(snaps, map_cfg, cover, heights, map_cfg.planning_margin_m)
+    return snaps, cs, csp, float(np.median(ms))
 
 
 def time_queries(spaces: dict, server_cfg, budget_s: float, trials: int, start, goal, cs, csp) -> dict:
