@@ -6,7 +6,14 @@ mask: the cells above which the floor slab is open (a stairwell or atrium hole, 
 down-mirror beams seeing the floor below), the only places where the vehicle may move between
 floors (and, optionally, the cells where the vehicle's own centre is known to cross the slab).
 Obstacles are inflated by ``radius + margin`` with a distance transform; unknown cells
-count as free or occupied as configured.
+count as free or occupied as configured. That inflation is the *hard* free space: ``margin_m``
+small (the map's configuration uses 0.05 m) so a 1 m door (0.5 m half-width against a 0.35 m
+radius) stays open. The clearance the vehicle should keep where the space allows is a *cost*:
+the distance transform is kept (:meth:`ConfigurationSpace.clearance`) and
+:meth:`ConfigurationSpace.segments_cost` charges each metre of a segment
+``1 + clearance_weight * s`` with ``s`` falling linearly from 1 at the hard clearance to 0 at
+``radius + margin + preferred_margin`` (Sect. II-E's planner then prefers the middle of a corridor,
+and goes through a door where a door is the only way).
 
 A point ``p = (north, east, up)`` is free when it lies in some floor's flight band
 ``[elevation + min_height, elevation + ceiling - ceiling_margin]`` with enough clearance in that
@@ -34,6 +41,8 @@ class CSpaceConfig(Section):
     min_height_m: float = param(0.5, "lowest flight height above a floor", "m", ge=0.1, le=5.0)
     ceiling_margin_m: float = param(0.5, "closest approach to a ceiling", "m", ge=0.1, le=5.0)
     passage_margin_m: float = param(0.35, "clearance from the edge of a slab hole when passing through it", "m", ge=0.0, le=3.0)
+    preferred_margin_m: float = param(0.0, "clearance beyond radius + margin kept where there is room: a path cost, not a constraint (0: none)", "m", ge=0.0, le=2.0)
+    clearance_weight: float = param(3.0, "extra cost per metre of path at the hard clearance (falls linearly to 0 at the preferred clearance)", "", ge=0.0, le=100.0)
 
 
 @dataclass
@@ -77,7 +86,7 @@ class ConfigurationSpace:
         cols, rows = (np.ceil((hi - lo) / self.res).astype(int))
         centres = lo + (np.stack(np.meshgrid(np.arange(cols), np.arange(rows)), axis=-1) + 0.5) * self.res
         need = cfg.radius_m + cfg.margin_m
-        clear, passage = [], []
+        clear, passage, dists = [], [], []
         for f in self.floors:
             occ = np.asarray(f.occupancy, float)
             obstacle = occ >= cfg.occupied_threshold
@@ -85,7 +94,9 @@ class ConfigurationSpace:
                 obstacle |= occ < 0
             img = np.where(obstacle, 0, 255).astype(np.uint8)  # OpenCV: distance to the nearest zero pixel
             dist = cv2.distanceTransform(img, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * f.resolution_m
-            clear.append(_resample(dist, f, centres, 0.0) >= need)
+            dist = _resample(dist.astype(np.float32), f, centres, 0.0)
+            dists.append(dist)
+            clear.append(dist >= need)
             if f.passage is not None and f.passage.any():
                 inside = cv2.distanceTransform(f.passage.astype(np.uint8) * 255, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
                 passage.append(_resample(inside * f.resolution_m, f, centres, 0.0) >= cfg.passage_margin_m)
@@ -93,12 +104,18 @@ class ConfigurationSpace:
                 passage.append(np.zeros((rows, cols), bool))
             if f.passage_centres is not None and f.passage_centres.any():
                 passage[-1] |= _resample(f.passage_centres.astype(bool), f, centres, False)
-        layers = []
+        layers, clearance = [], []
         for k in range(len(self.floors)):
             layers.append(clear[k])
+            clearance.append(dists[k])
             if k + 1 < len(self.floors):
                 layers.append(clear[k] & clear[k + 1] & passage[k + 1])
+                clearance.append(np.minimum(dists[k], dists[k + 1]))
         self.layers = np.stack(layers)
+        self.clearance_layers = np.stack(clearance)  # (L, rows, cols) m to the nearest obstacle
+        self.hard_clearance_m = float(need)
+        self.preferred_clearance_m = float(need + cfg.preferred_margin_m)
+        self._soft = cfg.preferred_margin_m > 0 and cfg.clearance_weight > 0
         self.passages = passage
         self.bands = np.array([[f.elevation_m + cfg.min_height_m, f.elevation_m + f.ceiling_height_m - cfg.ceiling_margin_m]
                                for f in self.floors])
@@ -146,20 +163,61 @@ class ConfigurationSpace:
         pts = [self.origin + (np.argwhere(p)[:, ::-1] + 0.5) * self.res for p in self.passages if p.any()]
         return np.concatenate(pts) if pts else np.zeros((0, 2))
 
+    def narrow_cells(self) -> list[np.ndarray]:
+        """Per layer, the (row, col) cells on the ridge of the free space's clearance (a local
+        maximum across some direction, not along it: the middle of a corridor or a door) where the clearance is
+        below the preferred one: the middle of the doors and gaps narrower than the clearance the
+        planner keeps (for biased sampling: a door is a narrow passage RRT* rarely samples).
+        Computed once, on the first call."""
+        if getattr(self, "_narrow", None) is None:
+            self._narrow = []
+            for k in range(len(self.layers)):
+                c = self.clearance_layers[k]
+                p = np.pad(c, 1, constant_values=0.0)
+                ridge = np.zeros(c.shape, bool)
+                rows, cols = c.shape
+
+                def nb(dr: int, dc: int) -> tuple[np.ndarray, np.ndarray]:
+                    return p[1 + dr:1 + dr + rows, 1 + dc:1 + dc + cols], p[1 - dr:1 - dr + rows, 1 - dc:1 - dc + cols]
+
+                for (dr, dc), (er, ec) in (((0, 1), (1, 0)), ((1, 0), (0, 1)), ((1, 1), (1, -1)), ((1, -1), (1, 1))):
+                    a, b = nb(dr, dc)
+                    a2, b2 = nb(er, ec)
+                    # a maximum across, no maximum along (a door's saddle, a narrow corridor's
+                    # middle; not the bisector of a room's corner, which falls towards the corner)
+                    ridge |= (c >= a) & (c >= b) & ((c > a) | (c > b)) & (c <= a2) & (c <= b2)
+                narrow = ridge & self.layers[k] & (c < max(self.preferred_clearance_m, self.hard_clearance_m + 2 * self.res))
+                self._narrow.append(np.argwhere(narrow))
+        return self._narrow
+
     def floor_of(self, z: np.ndarray) -> np.ndarray:
         """Index of the storey each height lies in (the highest floor whose elevation is below it)."""
         elev = np.array([f.elevation_m for f in self.floors])
         return np.clip(np.searchsorted(elev, np.asarray(z, float), side="right") - 1, 0, len(elev) - 1)
 
-    def is_free(self, pts: np.ndarray) -> np.ndarray:
-        """(N, 3) points (north, east, up) -> (N,) bool."""
+    def _cells(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 3) points -> (inside the grid and a layer, layer index, (col, row) cell)."""
         p = np.atleast_2d(np.asarray(pts, float))
         layer = np.searchsorted(self._z_edges, p[:, 2], side="right") - 1
         c = np.floor((p[:, :2] - self.origin) / self.res).astype(np.int64)
         L, rows, cols = self.layers.shape
         ok = (layer >= 0) & (layer < L) & (c[:, 0] >= 0) & (c[:, 0] < cols) & (c[:, 1] >= 0) & (c[:, 1] < rows)
-        out = np.zeros(len(p), bool)
+        return ok, layer, c
+
+    def is_free(self, pts: np.ndarray) -> np.ndarray:
+        """(N, 3) points (north, east, up) -> (N,) bool."""
+        ok, layer, c = self._cells(pts)
+        out = np.zeros(len(ok), bool)
         out[ok] = self.layers[layer[ok], c[ok, 1], c[ok, 0]]
+        return out
+
+    def clearance(self, pts: np.ndarray) -> np.ndarray:
+        """(N, 3) points -> (N,) distance (m) from the cell's centre to the nearest obstacle cell's
+        centre in its layer (a shaft: the nearer of its two floors); 0 outside every layer. The
+        true distance to the obstacle's surface is up to half a cell less."""
+        ok, layer, c = self._cells(pts)
+        out = np.zeros(len(ok))
+        out[ok] = self.clearance_layers[layer[ok], c[ok, 1], c[ok, 0]]
         return out
 
     def is_free_point(self, x: float, y: float, z: float) -> bool:
@@ -176,18 +234,51 @@ class ConfigurationSpace:
 
     def segments_free(self, a: np.ndarray, B: np.ndarray, step_m: float | None = None) -> np.ndarray:
         """Is each straight segment from ``a`` to a row of ``B`` (M, 3) free? -> (M,) bool."""
-        B = np.atleast_2d(B)
+        return self.segments_cost(a, B, step_m, cost=False)[0]
+
+    def segments_cost(self, A: np.ndarray, B: np.ndarray, step_m: float | None = None,
+                      cost: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Each straight segment from ``A`` (3,) or a row of ``A`` (M, 3) to a row of ``B`` (M, 3):
+        (free (M,) bool, cost (M,) m). The cost is the length times ``1 + w * mean(s)`` over the
+        segment's samples, ``s`` the clearance shortfall (see the module docstring); without a
+        preferred margin, the length."""
+        B = np.atleast_2d(np.asarray(B, float))
         if len(B) == 0:
-            return np.zeros(0, bool)
+            return np.zeros(0, bool), np.zeros(0)
+        A = np.asarray(A, float)
+        A = A[None, :] if A.ndim == 1 else A
         step = step_m or 0.5 * self.res
-        L = np.linalg.norm(B - a, axis=1)
+        L = np.linalg.norm(B - A, axis=1)
         # each segment sampled exactly as on its own (segment_free): n_i points, the rest of the row
         # repeats its end point, so a batch and a single check always agree
         n_i = np.maximum(2, np.ceil(L / step).astype(np.int64) + 1)
         n = int(n_i.max())
         t = np.minimum(np.arange(n)[None, :] / (n_i - 1)[:, None], 1.0)
-        pts = a[None, None, :] + t[:, :, None] * (B - a)[:, None, :]
-        return self.is_free(pts.reshape(-1, 3)).reshape(len(B), n).all(axis=1)
+        pts = (A[:, None, :] + t[:, :, None] * (B - A)[:, None, :]).reshape(-1, 3)
+        ok, layer, c = self._cells(pts)
+        free = np.zeros(len(pts), bool)
+        free[ok] = self.layers[layer[ok], c[ok, 1], c[ok, 0]]
+        free = free.reshape(len(B), n).all(axis=1)
+        if not (cost and self._soft):
+            return free, L
+        clear = np.zeros(len(pts))
+        clear[ok] = self.clearance_layers[layer[ok], c[ok, 1], c[ok, 0]]
+        short = np.clip((self.preferred_clearance_m - clear) / self.cfg.preferred_margin_m, 0.0, 1.0).reshape(len(B), n)
+        short[np.arange(n)[None, :] >= n_i[:, None]] = 0.0  # the repeated end points
+        return free, L * (1.0 + self.cfg.clearance_weight * short.sum(axis=1) / n_i)
+
+    def min_clearance(self, path: np.ndarray, step_m: float | None = None) -> np.ndarray:
+        """Per segment of a polyline (K, 3): the least :meth:`clearance` of its samples -> (K-1,) m."""
+        P = np.asarray(path, float)
+        if len(P) < 2:
+            return np.zeros(0)
+        step = step_m or 0.5 * self.res
+        L = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        n_i = np.maximum(2, np.ceil(L / step).astype(np.int64) + 1)
+        n = int(n_i.max())
+        t = np.minimum(np.arange(n)[None, :] / (n_i - 1)[:, None], 1.0)
+        pts = P[:-1, None, :] + t[:, :, None] * (P[1:] - P[:-1])[:, None, :]
+        return self.clearance(pts.reshape(-1, 3)).reshape(len(L), n).min(axis=1)
 
 
 def _resample(grid: np.ndarray, f: FloorMap, centres: np.ndarray, outside: float) -> np.ndarray:

@@ -40,6 +40,13 @@ then the underside. Without that evidence (never under a hole) no floor is added
 vehicle's width); on the companion's map it costs no more planning time than the true hole
 would (docs/bench_fragments/cross_floor_server.md: the unknown space counted free dominates).
 
+Clearance (issue 7): the hard configuration space keeps ``cspace.radius_m + cspace.margin_m``
+(0.35 + 0.05 m) from the map's obstacles, so a 1 m door (0.5 m half-width) stays open; the
+clearance the vehicle should keep where there is room (up to ``+ cspace.preferred_margin_m``,
+0.6 m) is a path cost (:meth:`ConfigurationSpace.segments_cost`) the planner minimises, not a
+second, narrower search space (``planning_margin_m`` 0: a search space with the doors closed
+found long detours round them).
+
 Frames: the SLAM grids are (north, east) with columns along north and rows along east, as
 :class:`FloorMap` expects; elevation up from the take-off floor. Pure numpy.
 """
@@ -60,10 +67,11 @@ class MapPlanningConfig(Section):
 
     ceiling_height_m: float = param(2.8, "ceiling height assumed above every floor (the map does not measure it)", "m", ge=1.0, le=20.0)
     pad_m: float = param(2.0, "unknown border added around the map and around the start and goal", "m", ge=0.0, le=50.0)
-    planning_margin_m: float = param(0.1, "extra clearance the path is searched with (the smooth trajectory then has room; checked with the normal clearance)", "m", ge=0.0, le=2.0)
+    planning_margin_m: float = param(0.0, "extra clearance of a first search space (a door narrower than it is closed there: a detour round it wins); 0: one search, clearance kept by cspace.preferred_margin_m's cost", "m", ge=0.0, le=2.0)
     vertical_slack_m: float = param(0.3, "a same-floor query flies within this of the start's and goal's heights (0: the whole flight band)", "m", ge=0.0, le=10.0)
     provisional_slab_m: float = param(0.5, "slab thickness assumed for a floor above the map seen only from below (its elevation over the slab's underside)", "m", ge=0.0, le=3.0)
-    cspace: CSpaceConfig = CSpaceConfig(unknown_is_free=True)
+    # hard clearance 0.35 + 0.05 m (a 1 m door, 0.5 m half-width, stays open), and up to 0.6 m kept where there is room
+    cspace: CSpaceConfig = CSpaceConfig(unknown_is_free=True, margin_m=0.05, preferred_margin_m=0.2)
 
 
 @dataclass(frozen=True)

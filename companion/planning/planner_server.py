@@ -16,7 +16,10 @@ along the straight leg, through walls), not the vehicle: a caller with its own p
 passes it as ``vehicle_ned``. A start just outside free space (the vehicle on the ground below
 the flight band, or closer to a wall than the clearance) is joined by a straight segment to the
 nearest free point within ``rescue_m``, a goal only straight above or below it (never into a
-wall); only those segments may leave free space. When the minimum-snap trajectory cannot be kept
+wall); only those segments may leave free space. The minimum-snap trajectory's box corridor
+beside each segment is the room the free space leaves there (its least clearance beyond the hard
+clearance, at most ``trajectory.corridor_m``): centimetres in a 1 m door, so the smooth
+trajectory stays in the door's narrow free band instead of being split again and again. When the minimum-snap trajectory cannot be kept
 in free space (tight corners, after ``qp_splits`` subdivisions) the path is flown stop-and-go
 (:mod:`companion.planning.stop_and_go`: rest at each corner, exactly on the path).
 
@@ -51,6 +54,7 @@ class PlannerServerConfig(Section):
     replan_blocked: bool = param(True, "replan when the map shows the remaining path blocked")
     qp_splits: int = param(6, "subdivisions of a minimum-snap trajectory that leaves free space before the stop-and-go fallback", "", ge=0, le=20)
     rescue_m: float = param(0.8, "a start outside free space (on the ground, close to a wall) is joined straight to the nearest free point this close (a goal: only straight above or below)", "m", ge=0.0, le=3.0)
+    min_corridor_m: float = param(0.05, "narrowest trajectory corridor beside a segment (the corridor is the segment's clearance beyond the hard clearance, capped by trajectory.corridor_m; narrower: OSQP stops converging)", "m", ge=0.0, le=1.0)
     rrt: RrtStarConfig = RrtStarConfig()
     trajectory: TrajectoryConfig = TrajectoryConfig()
 
@@ -115,7 +119,9 @@ class PlannerServer:
         :attr:`rng`; touches no other state (safe in a worker thread while :meth:`follow` runs).
         With ``cs_plan`` (the same map with more clearance) the path is searched there first, so
         the smooth trajectory, checked against ``cs``, has room to deviate from it; where
-        ``cs_plan`` has no path (a narrow door), ``cs`` is searched."""
+        ``cs_plan`` has no path (a narrow door), ``cs`` is searched. Beware: a ``cs_plan`` with
+        doors closed may still have a long detour round them; the map's configuration now keeps
+        clearance with a cost in ``cs`` instead (``planning_margin_m = 0``: no ``cs_plan``)."""
         start_up, goal_up = _to_up(np.asarray(start_ned, float)), _to_up(np.asarray(target_ned, float))
         res = None
         self.last_result = None
@@ -144,8 +150,14 @@ class PlannerServer:
                     ok |= _near_segment(pts, p0, p1, 0.25)
             return ok
 
+        hard, widest = cs.hard_clearance_m, self.cfg.trajectory.corridor_m
+
+        def corridor_of(p_up: np.ndarray) -> np.ndarray:  # the room beside each segment (a door: cm)
+            return np.clip(cs.min_clearance(p_up) - hard, self.cfg.min_corridor_m, widest)
+
         try:
-            traj = safe_trajectory(path, is_free, self.cfg.trajectory, max_splits=self.cfg.qp_splits)
+            traj = safe_trajectory(path, is_free, self.cfg.trajectory, max_splits=self.cfg.qp_splits,
+                                   corridor_of=corridor_of)
         except RuntimeError:  # overshoots at tight corners: stop at each corner instead (stays on the path)
             traj = stop_and_go_trajectory(path, self.cfg.trajectory)
         return PlanState(np.array(target_ned, float), _to_ned(path), traj, t_s, 0.0, t_s)

@@ -12,9 +12,10 @@ Cost: ``sum_i T_i^-7 int_0^1 (d^4 p_i / ds^4)^2 ds`` (snap), a quadratic form in
 Equalities: waypoints at both ends of each segment; velocity, acceleration and jerk continuous
 at interior waypoints; rest (zero velocity and acceleration) at start and end. Inequalities: at
 ``samples`` points inside each segment the trajectory stays inside the segment's bounding box
-grown by ``corridor_m`` (a box corridor, so the three axes are independent QPs; a caller with a
-configuration space checks the result and subdivides a segment that leaves free space, see
-:func:`safe_trajectory`). Segment
+grown by ``corridor_m`` (per segment if given: the room the free space leaves beside it, so a
+1 m door's segment gets a few centimetres; a box corridor, so the three axes are independent
+QPs; a caller with a configuration space checks the result and subdivides a segment that leaves
+free space, see :func:`safe_trajectory`). Segment
 durations come from a trapezoidal speed profile; if the result exceeds the speed or
 acceleration limit the durations are stretched and the QP solved again.
 """
@@ -93,8 +94,9 @@ def segment_durations(path: np.ndarray, v: float, a: float) -> np.ndarray:
     return np.where(d >= d_acc, d / v + t_acc, 2.0 * np.sqrt(np.maximum(d, 1e-6) / a))
 
 
-def _solve_axis(x: np.ndarray, T: np.ndarray, corridor: float, samples: int) -> np.ndarray:
+def _solve_axis(x: np.ndarray, T: np.ndarray, corridor, samples: int) -> np.ndarray:
     m = len(T)
+    corridor = np.broadcast_to(np.asarray(corridor, float), (m,))
     nvar = m * NC
     T_ref = float(np.mean(T))  # scale the cost to order one: OSQP converges badly on 1e-5-sized Hessians
     P = sp.block_diag([_Q4 * (T_ref / Ti) ** 7 for Ti in T], format="csc")
@@ -122,7 +124,7 @@ def _solve_axis(x: np.ndarray, T: np.ndarray, corridor: float, samples: int) -> 
     s = (np.arange(samples) + 1) / (samples + 1)
     bs = _basis(s, 0)
     for i in range(m):
-        a, b = min(x[i], x[i + 1]) - corridor, max(x[i], x[i + 1]) + corridor
+        a, b = min(x[i], x[i + 1]) - corridor[i], max(x[i], x[i + 1]) + corridor[i]
         for j in range(samples):
             row({i: bs[j]}, a, b)
     A = sp.csc_matrix(np.array(rows))
@@ -135,15 +137,24 @@ def _solve_axis(x: np.ndarray, T: np.ndarray, corridor: float, samples: int) -> 
     return res.x.reshape(m, NC)
 
 
-def min_snap_trajectory(path: np.ndarray, cfg: TrajectoryConfig | None = None) -> Trajectory:
-    """Minimum-snap trajectory through ``path`` (K, 3) within the corridor and the limits."""
+def min_snap_trajectory(path: np.ndarray, cfg: TrajectoryConfig | None = None,
+                        corridor_m: np.ndarray | None = None) -> Trajectory:
+    """Minimum-snap trajectory through ``path`` (K, 3) within the corridor and the limits.
+    ``corridor_m`` (K-1,) m: a corridor per segment (e.g. the room a configuration space leaves
+    beside it: narrow in a door), never wider than ``cfg.corridor_m``; default that everywhere."""
     cfg = cfg or TrajectoryConfig()
     path = np.asarray(path, float)
     if len(path) < 2:
         raise ValueError("a trajectory needs at least two waypoints")
+    corridor = np.full(len(path) - 1, cfg.corridor_m)
+    if corridor_m is not None:
+        c = np.asarray(corridor_m, float).reshape(-1)
+        if c.shape != corridor.shape or not np.all(np.isfinite(c)) or np.any(c < 0):
+            raise ValueError(f"corridor_m must be {len(corridor)} finite widths >= 0, got {c}")
+        corridor = np.minimum(corridor, c)
     T = segment_durations(path, cfg.max_speed_m_s, cfg.max_accel_m_s2)
     for _ in range(cfg.max_rescale + 1):
-        coeffs = np.stack([_solve_axis(path[:, a], T, cfg.corridor_m, cfg.samples) for a in range(3)], axis=1)
+        coeffs = np.stack([_solve_axis(path[:, a], T, corridor, cfg.samples) for a in range(3)], axis=1)
         traj = Trajectory(coeffs, T.copy())
         t = np.linspace(0.0, traj.duration_s, 400)
         v = np.linalg.norm(traj.sample(t, 1), axis=1).max()
@@ -156,13 +167,15 @@ def min_snap_trajectory(path: np.ndarray, cfg: TrajectoryConfig | None = None) -
 
 
 def safe_trajectory(path: np.ndarray, is_free, cfg: TrajectoryConfig | None = None, max_splits: int = 8,
-                    check_step_s: float = 0.05) -> Trajectory:
+                    check_step_s: float = 0.05, corridor_of=None) -> Trajectory:
     """:func:`min_snap_trajectory`, then sample it every ``check_step_s`` against ``is_free``
     ((N, 3) -> (N,) bool); split each segment that leaves free space at its midpoint (the straight
-    path there is free) and solve again (Richter, Bry and Roy's fix)."""
+    path there is free) and solve again (Richter, Bry and Roy's fix). ``corridor_of``: path
+    (K, 3) -> per-segment corridor (K-1,) m (see :func:`min_snap_trajectory`), asked again after
+    each split."""
     path = np.asarray(path, float)
     for _ in range(max_splits + 1):
-        tr = min_snap_trajectory(path, cfg)
+        tr = min_snap_trajectory(path, cfg, None if corridor_of is None else corridor_of(path))
         t = np.arange(0.0, tr.duration_s, check_step_s)
         bad = ~is_free(tr.sample(t))
         if not bad.any():

@@ -130,8 +130,50 @@ def main(argv=None) -> int:
     t = np.array(times)
     print(f"cross-floor first solution (two_floor_office): median {np.median(t):.0f} ms, p90 {np.percentile(t, 90):.0f} ms, "
           f"within 200 ms {np.mean(t <= 200):.0%} of {len(t)}")
+    bench_doors(a.trials, budget)
     bench_server(a.trials)
     return 0
+
+
+def bench_doors(trials: int, budget_s: float) -> None:
+    """Issue 7: a 1 m door (two_floor_office, floor 1: corridor -> west room through the doorway
+    at north 23.35..24.35) with the companion's map configuration (hard clearance 0.40 m, 0.6 m
+    kept as a cost) against the baseline, the former configuration: the first search with
+    0.35 + 0.15 + 0.1 m and the fallback with 0.35 + 0.15 m, both doors closed."""
+    from companion.planning.map_cspace import MapPlanningConfig
+    from companion.planning.planning_config import PlanningConfig
+    from companion.planning.rrt_star import path_cost
+
+    # walls at the mission's 1.3 m (+-0.3 m) only: the lintel over the door (at 2.4 m) would close it
+    fm = floor_maps(load_building("two_floor_office"), heights_m=(1.0, 1.3, 1.6))[1]
+    new = MapPlanningConfig().cspace.model_copy(update={"unknown_is_free": False, "min_height_m": 1.1,
+                                                        "ceiling_margin_m": fm.ceiling_height_m - 1.5})
+    spaces = [("map config 0.40 m hard + cost to 0.60 m", new),
+              ("baseline 0.60 m (search space)", new.model_copy(update={"margin_m": 0.25, "preferred_margin_m": 0.0})),
+              ("baseline 0.50 m (fallback)", new.model_copy(update={"margin_m": 0.15, "preferred_margin_m": 0.0}))]
+    start, goal = np.array([27.85, 10.0, 4.8]), np.array([20.5, 3.0, 4.8])
+    ref = ConfigurationSpace([fm], new)  # clearances measured on the same distance transform
+    rrt = PlanningConfig().server.rrt
+    print(f"1 m door, floor 1 corridor (27.85, 10.0) -> west room (20.5, 3.0), {trials} trials, budget {budget_s * 1e3:.0f} ms")
+    for label, cfg in spaces:
+        cs = ConfigurationSpace([fm], cfg)
+        ok, length, door, least, ms = [], [], [], [], []
+        for trial in range(trials):
+            t0 = time.perf_counter()
+            r = RrtStar(rrt).plan(cs, start, goal, np.random.default_rng(trial), should_stop=lambda: time.perf_counter() - t0 > budget_s)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            ok.append(r.ok)
+            if r.ok:
+                pts = np.concatenate([np.linspace(a, b, 100) for a, b in zip(r.path[:-1], r.path[1:])])
+                c = ref.clearance(pts)
+                length.append(r.cost_m)
+                at = np.abs(pts[:, 1] - 8.65) < 0.3
+                door.append(c[at].min() if at.any() else np.nan)
+                least.append(c[~at].min() if (~at).any() else np.nan)
+                assert np.isfinite(path_cost(cs, r.path)).all()
+        med = lambda v: np.nanmedian(v) if len(v) else np.nan  # noqa: E731
+        print(f"  {label:42s} found {np.mean(ok):4.0%}  length {med(length):5.2f} m  clearance at the door {med(door):4.2f} m, "
+              f"elsewhere (least) {med(least):4.2f} m  time median {np.median(ms):4.0f} ms")
 
 
 def _lab_map():
@@ -168,7 +210,8 @@ def bench_server(trials: int) -> None:
         t1 = time.perf_counter()
         cover = np.array([start[:2], goal[:2]])
         cs = build_cspace(snaps, pc.map, cover, (1.2, 1.2))
-        cs_plan = build_cspace(snaps, pc.map, cover, (1.2, 1.2), pc.map.planning_margin_m)
+        m_plan = pc.map.planning_margin_m
+        cs_plan = build_cspace(snaps, pc.map, cover, (1.2, 1.2), m_plan) if m_plan > 0 else None  # as planner_io
         t2 = time.perf_counter()
         srv = PlannerServer(pc.server, rng=np.random.default_rng(trial))
         ok = srv.plan_path(0.0, start, goal, cs, lambda: time.perf_counter() - t2 > pc.budget_s, cs_plan) is not None
