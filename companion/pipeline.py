@@ -192,6 +192,17 @@ class _Series:
         return out
 
 
+def _closure_counters(slam) -> dict:
+    """The loop closure's counters for the status (keyframes, candidates, verifications,
+    accepted, applied, ...) and the last accepted closure's keyframes and correction."""
+    out = {k: int(v) for k, v in dict(getattr(slam, "stats", {}) or {}).items() if isinstance(v, (int, np.integer))}
+    if slam.closures:
+        c = slam.closures[-1]
+        out["last"] = {"old_id": int(c.old_id), "new_id": int(c.new_id), "source": c.source, "t_s": float(c.t_new_s),
+                       "correction_m": float(c.correction_m), "applied": bool(c.applied)}
+    return out
+
+
 def json_ready(o):
     """A status value made JSON-safe: numpy scalars and arrays to Python, non-finite floats to
     None (JSON has no NaN), recursively."""
@@ -618,6 +629,7 @@ class Pipeline:
                 "deferred_altitude": int(self.altitude.deferred),
             },
             "counts": dict(self.counts),
+            **({"loop_closure": _closure_counters(self.slam)} if hasattr(self.slam, "closures") else {}),
             "modules": {m: {"cpu_s": self.cpu_s[m], "share": self.cpu_s[m] / span} for m in MODULES},
             "cpu_share_total": sum(self.cpu_s.values()) / span,
         }

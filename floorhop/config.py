@@ -47,6 +47,21 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+def _over_defaults(model: type[BaseModel], tree: dict) -> dict:
+    """``tree`` with each section it names merged over that section's default: a section whose
+    default is not its class's (a ``default_factory`` that sets some fields) keeps those values
+    for the fields the file or an override leaves out, at every depth."""
+    out = dict(tree)
+    for k, v in tree.items():
+        f = model.model_fields.get(k)
+        if f is None or not isinstance(v, dict) or not (isinstance(f.annotation, type) and issubclass(f.annotation, BaseModel)):
+            continue
+        d = f.get_default(call_default_factory=True)
+        if isinstance(d, BaseModel):
+            out[k] = _merge(d.model_dump(), v)
+    return out
+
+
 def load_config(model: type[M], path: str | Path | None = None, overrides: list[str] | None = None) -> M:
     """Defaults <- YAML file <- ``a.b=value`` overrides (values parsed as YAML scalars)."""
     tree: dict = {}
@@ -69,7 +84,7 @@ def load_config(model: type[M], path: str | Path | None = None, overrides: list[
         k, v = ov.split("=", 1)
         _set_path(tree, k.strip(), yaml.safe_load(v))
     try:
-        return model.model_validate(tree)
+        return model.model_validate(_over_defaults(model, tree))
     except ValidationError as e:
         first = e.errors()[0]
         loc = ".".join(str(x) for x in first["loc"])

@@ -68,7 +68,10 @@ class LoopClosureConfig(Section):
     max_second_ratio: float = param(0.85, "accept: second distinct peak's score below this share of the best", ge=0.0, le=1.0)
     distinct_xy_m: float = param(0.4, "a peak this far from the best is distinct ...", unit="m", ge=0.0)
     distinct_theta_rad: float = param(0.15, "... or turned this much", unit="rad", ge=0.0)
-    max_correction_sigma_k: float = param(3.0, "accept: correction within k sigmas + radius_base_m", ge=0.0)
+    max_correction_sigma_k: float = param(3.0, "accept: correction within k sigmas + max_correction_base_m", ge=0.0)
+    max_correction_base_m: float = param(1.5, "... plus this constant", unit="m", ge=0.0)
+    max_correction_theta_rad: float = param(math.pi, "accept: heading correction at most this (pi: no bound)", unit="rad",
+                                            ge=0.0, le=math.pi)
     cov_scale: float = param(4.0, "loop edge covariance: matcher covariance times this ...", ge=0.0)
     cov_floor_xy_m: float = param(0.03, "... plus this sigma on x and y", unit="m", ge=0.0)
     cov_floor_theta_rad: float = param(0.01, "... and this sigma on the heading", unit="rad", ge=0.0)
@@ -92,6 +95,8 @@ class LoopConstraint:
     second_score: float
     overlap: float
     correction_m: float
+    max_correction_m: float = math.inf  # the bound it was accepted under
+    correction_theta_rad: float = 0.0
 
 
 def _rot_world_to_frame(theta: float) -> np.ndarray:
@@ -263,7 +268,7 @@ class LoopClosureVerifier:
             pose = best.pose_xy_theta.copy()
         corr = se2_between(pred, pose)
         corr_m = math.hypot(corr[0], corr[1])
-        max_corr = c.max_correction_sigma_k * sigma_m + c.radius_base_m
+        max_corr = c.max_correction_sigma_k * sigma_m + c.max_correction_base_m
         why = None
         if best.score_norm < c.min_score:
             why = f"score {best.score_norm:.2f} < {c.min_score}"
@@ -273,6 +278,8 @@ class LoopClosureVerifier:
             why = f"ambiguous: second peak {ratio:.2f} of the best"
         elif corr_m > max_corr:
             why = f"correction {corr_m:.2f} m > {max_corr:.2f} m"
+        elif abs(float(corr[2])) > c.max_correction_theta_rad:
+            why = f"heading correction {math.degrees(abs(float(corr[2]))):.2f} deg > {math.degrees(c.max_correction_theta_rad):.2f} deg"
         if why is not None:
             log.debug("closure %d->%d rejected: %s", old_id, new_id, why)
             return None
@@ -282,7 +289,7 @@ class LoopClosureVerifier:
         z = se2_between(old.pose_xy_theta, pose)
         log.debug("closure %d->%d accepted: score %.2f second %.2f overlap %.2f correction %.2f m",
                   old_id, new_id, best.score_norm, ratio, overlap, corr_m)
-        return LoopConstraint(old_id, new_id, z, cov, best.score_norm, ratio, overlap, corr_m)
+        return LoopConstraint(old_id, new_id, z, cov, best.score_norm, ratio, overlap, corr_m, max_corr, float(corr[2]))
 
 
 class LoopCloser:

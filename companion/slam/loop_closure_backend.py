@@ -33,9 +33,16 @@ log = logging.getLogger(__name__)
 
 
 def _default_verify() -> LoopClosureConfig:
-    # keyframes every 0.5 m: 30 keyframes (15 m) before a closure; wider heading window (drift)
+    # keyframes every 0.5 m: 30 keyframes (15 m) before a closure; wider heading window (drift).
+    # The search window stays wide (+-3 m, +-30 deg) so that a repeated structure shows up as a
+    # second peak, but the accepted correction is bounded by the front end's drift: measured on
+    # the carried 496 m two_floor_loops route, the front end's relative pose between two visits
+    # 190-455 keyframes apart is off by 0-13 cm and 0.0-0.3 deg, while the false closures it
+    # tempts are along-corridor shifts of 1.2-2.6 m (BENCHMARKS.md, issue 6). With the keyframe
+    # edges' 0.5 % of distance (odom_sigma_per_m) 2 sigma + 0.3 m is 0.65-0.8 m over such gaps.
     return LoopClosureConfig(min_gap_keyframes=30, check_every_keyframes=2, cooldown_keyframes=8, window_xy_m=3.0,
-                             tile_xy_m=1.0, window_theta_rad=0.52, radius_max_m=4.0)
+                             tile_xy_m=1.0, window_theta_rad=0.52, radius_max_m=4.0, radius_base_m=0.75,
+                             max_correction_sigma_k=2.0, max_correction_base_m=0.3, max_correction_theta_rad=math.radians(1.0))
 
 
 def _default_place() -> PlaceRecognitionConfig:
@@ -54,7 +61,7 @@ class OnlineLoopClosureConfig(Section):
     place_recognition: PlaceRecognitionConfig = Field(default_factory=_default_place, description="bag-of-words place recognition")
     verify: LoopClosureConfig = Field(default_factory=_default_verify, description="candidate radius and the strict acceptance test")
     odom_sigma_xy_m: float = param(0.01, "keyframe edge: translation std ...", "m", ge=1e-4)
-    odom_sigma_per_m: float = param(0.02, "... plus this per metre travelled", "", ge=0.0)
+    odom_sigma_per_m: float = param(0.005, "... plus this per metre travelled", "", ge=0.0)
     odom_sigma_theta_rad: float = param(0.003, "keyframe edge: heading std ...", "rad", ge=1e-5)
     odom_sigma_theta_per_m: float = param(0.003, "... plus this per metre travelled", "rad/m", ge=0.0)
     odom_sigma_theta_per_rad: float = param(0.01, "... plus this per radian turned", "", ge=0.0)
@@ -93,6 +100,8 @@ class ClosureRecord:
     score: float
     overlap: float
     correction_m: float
+    max_correction_m: float = float("inf")
+    correction_theta_rad: float = 0.0
     shift_max_m: float = 0.0
     verify_s: float = float("nan")
     optimise_s: float = float("nan")
@@ -273,7 +282,7 @@ class LoopClosureBackend:
             return res
         old = self.nodes[lc.i]
         rec = ClosureRecord(lc.i, lc.j, old.t_s, job.t_s, job.floor, source, lc.z_xy_theta.copy(), lc.score,
-                            lc.overlap, lc.correction_m, verify_s=t1 - t0)
+                            lc.overlap, lc.correction_m, lc.max_correction_m, lc.correction_theta_rad, verify_s=t1 - t0)
         self.stats["accepted"] += 1
         self._last_closure_id = job.id
         before = np.array([n.pose_xy_theta for n in self.nodes])

@@ -1,6 +1,7 @@
 """The typed configuration tree: defaults, YAML overlay, overrides, bounds, clear errors."""
 
 import pytest
+from pydantic import Field
 
 from floorhop.config import Section, describe, load_config, param, save_config
 from floorhop.errors import ConfigError
@@ -21,6 +22,29 @@ def test_defaults_yaml_and_override(tmp_path):
     cfg = load_config(Tree, f, ["name=mav2"])
     assert cfg.laser.rate_hz == 20.0 and cfg.name == "mav2"
     assert load_config(Tree).laser.rate_hz == 40.0
+
+
+class Pair(Section):
+    a: float = param(1.0, "a")
+    b: float = param(2.0, "b")
+
+
+class Deep(Section):
+    inner: Pair = Field(default_factory=lambda: Pair(a=10.0, b=20.0))
+
+
+class Outer(Section):
+    deep: Deep = Field(default_factory=Deep)
+
+
+def test_an_override_keeps_the_section_default_of_the_other_fields(tmp_path):
+    """A section made by a default factory (not its class defaults): overriding one field, by
+    file or by ``--set``, keeps the factory's value of the others at every depth."""
+    assert load_config(Outer, None, ["deep.inner.a=5"]).deep.inner == Pair(a=5.0, b=20.0)
+    f = tmp_path / "c.yaml"
+    f.write_text("deep:\n  inner:\n    b: 7\n")
+    assert load_config(Outer, f).deep.inner == Pair(a=10.0, b=7.0)
+    assert load_config(Outer).deep.inner == Pair(a=10.0, b=20.0)
 
 
 def test_out_of_bounds_is_refused_with_the_field(tmp_path):

@@ -135,6 +135,24 @@ def test_corridor_with_features_is_accepted():
     assert lc.correction_m == pytest.approx(1.2, abs=0.05)
 
 
+def test_a_correction_beyond_the_drift_bound_is_refused():
+    """The same true closure (a 1.2 m correction) against a front end that cannot have drifted
+    that far: within 2 sigma + 0.3 m of the chain's sigma (0.3 m: 0.9 m) it is refused, and so
+    is a heading correction over the heading bound."""
+    feats = [(9.0, 0.6, 9.4, 1.0), (13.5, -1.0, 14.3, -0.5), (15.5, 0.7, 15.8, 1.0)]
+    kfs = corridor_keyframes(feats)
+    tight = LoopClosureConfig(max_correction_sigma_k=2.0, max_correction_base_m=0.3)
+    assert _verifier(tight).verify(kfs, 20, 60, sigma_m=0.3) is None
+    lc = _verifier(tight).verify(kfs, 20, 60, sigma_m=0.5)  # 1.3 m allowed
+    assert lc is not None and lc.max_correction_m == pytest.approx(1.3) and abs(lc.correction_theta_rad) < 0.01
+    # the graph's heading 3 deg off: the match turns it back by 3 deg
+    kfs[60] = Keyframe(60, 60.0, np.array([13.2, 0.0, np.radians(3.0)]), kfs[60].points_xy_m, np.zeros(3), kfs[60].from_previous_cov)
+    lc = _verifier(tight).verify(kfs, 20, 60, sigma_m=0.5)
+    assert lc is not None and np.degrees(abs(lc.correction_theta_rad)) == pytest.approx(3.0, abs=0.5)
+    bounded = tight.model_copy(update={"max_correction_theta_rad": np.radians(1.0)})
+    assert _verifier(bounded).verify(kfs, 20, 60, sigma_m=0.5) is None
+
+
 # ---- the rotation-and-translation branch and bound of the verification (multires_matcher) ------
 def _local_cost_map(seg, poses, res=0.05):
     from companion.slam.cost_map import CostMap

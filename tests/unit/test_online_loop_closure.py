@@ -37,6 +37,11 @@ LOOP = [(4.0, 1.4), (8.7, 1.4), (8.7, 11.7), (1.4, 11.7), (1.4, 1.4), (8.7, 1.4)
 CORRIDOR = [(62.6, 2.0), (62.6, 26.0)]  # floor 0's north ring corridor, posters repeated on both walls
 
 
+DRIFTING_FRONT_END = ("slam.loop_closure.odom_sigma_per_m=0.02", "slam.loop_closure.verify.radius_base_m=1.5",
+                      "slam.loop_closure.verify.max_correction_sigma_k=3", "slam.loop_closure.verify.max_correction_base_m=1.5",
+                      "slam.loop_closure.verify.max_correction_theta_rad=3.14")
+
+
 def fly(points, start_yaw_deg, seed, sets=(), drift=None, record_jobs=False):
     traj, dur = tour(points, -1.2, speed_m_s=1.5)
     src = CameraFlight(SimulatedFlight(traj, dur, building="two_floor_loops", seed=seed), 2.0, seed=seed + 1)
@@ -86,8 +91,11 @@ def wall_error(grid, floor=0):
 
 @pytest.fixture(scope="module")
 def loop():
+    # the acceptance bounds follow the front end's drift: this one drifts 0.74 m and 7 deg in
+    # 45 m, so its keyframe edges and bounds say so (2 % of distance, 3 sigma + 1.5 m, no heading bound)
     return fly(LOOP, 0.0, seed=3, sets=("slam.min_score=1.0", "slam.integrate_matched_only=false",
-                                        "slam.loop_closure.place_recognition.max_candidates=1"),
+                                        "slam.loop_closure.place_recognition.max_candidates=1",
+                                        *DRIFTING_FRONT_END),
                drift=(math.radians(0.25), 1.02), record_jobs=True)
 
 
@@ -105,6 +113,19 @@ def test_the_drifting_loop_is_closed_and_the_error_drops(loop):
     ids, t, floor, poses = hook.keyframe_poses(0)
     kf_err = np.hypot(*(poses[:, :2] - true_pose(src, t)[:, :2]).T)
     assert kf_err.mean() < 0.3, kf_err.mean()  # measured 0.19 m (the odometry alone: 0.68 m along the flight)
+
+
+def test_the_status_reports_the_closures(loop):
+    import json
+
+    from companion.pipeline import json_ready
+
+    hook, pipe, rows = loop["hook"], loop["pipe"], loop["rows"]
+    st = json.loads(json.dumps(json_ready(pipe.status(float(rows[-1, 0])))))  # as written to status.jsonl
+    lc = st["loop_closure"]
+    assert lc["accepted"] == len(hook.closures) >= 1 and lc["applied"] == sum(c.applied for c in hook.closures)
+    assert lc["verifications"] >= lc["accepted"] and lc["keyframes"] == len(hook.keyframes)
+    assert lc["last"]["new_id"] == hook.closures[-1].new_id and lc["last"]["source"] in ("visual", "proximity")
 
 
 def test_the_layer_is_rerendered_at_the_corrected_poses(loop):
@@ -163,7 +184,8 @@ def test_repeated_textures_give_no_false_closure():
                                           "slam.loop_closure.place_recognition.min_ratio_to_median=1.0",
                                           "slam.loop_closure.place_recognition.max_candidates=1",
                                           "slam.loop_closure.place_recognition.exclude_recent=20",
-                                          "slam.loop_closure.verify.min_gap_keyframes=20"))
+                                          "slam.loop_closure.verify.min_gap_keyframes=20",
+                                          *DRIFTING_FRONT_END))  # the loose bounds: only the scan match can refuse
     hook, src = f["hook"], f["src"]
     st = hook.stats
     assert st["visual_candidates"] >= 10 and st["verifications"] >= 10, st  # measured 37: it was tempted
@@ -257,7 +279,9 @@ def test_closures_stay_within_a_floor():
     truth = square_truth(laps=1.15)
     poses = truth + truth[: len(truth) // 2]
     floors = [0] * len(truth) + [1] * (len(truth) // 2)
-    be = LoopClosureBackend(OnlineLoopClosureConfig(visual=False), SlamConfig(), lambda: OnlineSlam().map.new_grid())
+    # the heading bias opens the loop by 8 deg: the acceptance bounds of a front end drifting so
+    cfg = load_config(CompanionConfig, None, ["slam.loop_closure.visual=false", *DRIFTING_FRONT_END]).slam.loop_closure
+    be = LoopClosureBackend(cfg, SlamConfig(), lambda: OnlineSlam().map.new_grid())
     rng = np.random.default_rng(2)
     est = [poses[0].copy()]
     for k in range(1, len(poses)):  # a heading bias: the loop opens
@@ -345,3 +369,4 @@ def test_edge_covariance_opens_where_the_front_end_was_unconstrained():
     c0 = be._edge_cov(z, False, None)
     np.testing.assert_allclose(np.diag(c0)[:2], np.diag(base)[:2] + k2)
     np.testing.assert_allclose(base, np.diag(np.diag(base)))
+

@@ -177,6 +177,23 @@ def fly(route: lr.Route, modes, camera_hz: float, seed: int, progress=None, dura
     return building, flight, src, runs, sim_s, dur
 
 
+def truth_pose_grids(backend, truth_fn) -> dict:
+    """Floor -> a grid of that floor's integrated keyframe scans (as the loop closure renders
+    them) at the keyframes' TRUE poses: what the wall error would be with a perfect trajectory
+    (evaluation only)."""
+    out = {}
+    for f in sorted({n.floor for n in backend.nodes}):
+        nodes = [n for n in backend.nodes if n.floor == f and n.integrated and len(n.points_xy_m)]
+        if not nodes:
+            continue
+        p, rpy = truth_fn(np.array([n.t_s for n in nodes]))
+        g = backend.new_grid()
+        for n, pp, e in zip(nodes, p, rpy):
+            g.integrate_scan(np.array([pp[0], pp[1], e[2]]), backend._render_pts(n))
+        out[f] = g
+    return out
+
+
 def evaluate(run: Run, building, truth_fn) -> dict:
     slam = run.slam
     rows = np.array(run.rows)
@@ -188,12 +205,17 @@ def evaluate(run: Run, building, truth_fn) -> dict:
     walls = {k: ev.wall_error(layers[k], building, k) for k in sorted(layers)}
     ms = 1e3 * np.array(run.call_s) if run.call_s else np.array([math.nan])
     own = [c.verify_s + c.optimise_s + c.rerender_s for c in recs]
+    truth_walls = {}
+    be = getattr(slam, "backend", None)
+    if be is not None and be.nodes:  # the metric's floor: the same keyframe scans rendered at their TRUE poses
+        truth_walls = {f: ev.wall_error(ev.RenderedLayer(g), building, f) for f, g in truth_pose_grids(be, truth_fn).items()}
     replay = {}
     graph = getattr(slam, "graph", None)
     if recs and graph is not None and slam.keyframes:
         replay = ev.replay_optimisers(graph, slam.keyframes[0].pose_xy_psi, kf_t, truth_fn, time.perf_counter)
     return {
         "replay": replay,
+        "truth_walls": truth_walls,
         "mode": run.mode,
         "layers": [(round(l.elevation_m, 3), l.scans) for l in slam.map.layers],
         "keyframes": len(slam.keyframes),
@@ -214,6 +236,9 @@ def evaluate(run: Run, building, truth_fn) -> dict:
         "sources": {src: sum(c.source == src for c in recs) for src in sorted({c.source for c in recs})},
         "applied": sum(bool(c.applied) for c in recs),
         "false_list": [(c.i, c.j, round(c.err_xy_m, 3), round(c.err_deg, 2)) for c in checks if c.false],
+        "closure_list": [(c.i, c.j, round(r.correction_m, 2), round(getattr(r, "max_correction_m", math.nan), 2),
+                          round(math.degrees(getattr(r, "correction_theta_rad", math.nan)), 2), round(c.err_xy_m, 2))
+                         for r, c in zip(recs, checks)] if len(recs) == len(checks) else [],
         "stats": dict(getattr(slam, "stats", {}) or {}) if recs or hasattr(slam, "closures") else {},
         "frame_steps": len(getattr(slam, "frame_steps", []) or []),
         "reset_counter": int(run.pipe.ekf.reset_counter),
@@ -240,6 +265,9 @@ def table(results: list[dict]) -> str:
         a, k = r["ate"]["all"], r["ate_kf"]["all"]
         w = r["walls"]
         wtxt = " / ".join(_cm(w[f]["mean_m"]) if f in w else "n/a" for f in (0, 1))
+        if r["truth_walls"]:
+            wf = r["truth_walls"]
+            wtxt += " (at true poses: " + " / ".join(_cm(wf[f]["mean_m"]) if f in wf else "n/a" for f in (0, 1)) + ")"
         per = r["closure_own_ms"] or r["closure_call_ms"]
         lines.append(f"| {r['mode']} | {r['closures']} ({r['false']}) | {_cm(a['rms_m'])} / {_cm(a['max_m'])} "
                      f"| {_cm(k['rms_m'])} / {_cm(k['max_m'])} | {wtxt} | {_cm(r['shaft']['worst_m'])} / {_cm(r['shaft']['chamfer_m'])} "
@@ -265,6 +293,10 @@ def details(r: dict) -> str:
     out.append(f"- shaft, floors apart: worst face {_cm(sh['worst_m'])} cm over {sh['measured_faces']} faces seen on both floors, "
                f"chamfer of the face cells {_cm(sh['chamfer_m'])} cm; cells in the shaft's box {sh['box_cells']}, "
                f"their chamfer {_cm(sh['box_chamfer_m'])} cm")
+    if r["truth_walls"]:
+        out.append("- the metric's floor, the keyframes' scans as the layers hold them rendered at the TRUE poses: "
+                   + "; ".join(f"floor {f} wall error mean {_cm(w['mean_m'])} cm, p90 {_cm(w['p90_m'])} cm ({w['cells']} cells)"
+                               for f, w in r["truth_walls"].items()))
     if r["closures"]:
         ex = r["closure_err_max"]
         out.append(f"- closures: {r['closures']}, false {r['false']}; largest error against truth {100 * ex[0]:.1f} cm, {ex[1]:.2f} deg")
@@ -280,6 +312,9 @@ def details(r: dict) -> str:
                    f"re-anchoring steps to EKF 1: {r['frame_steps']}, ODOMETRY reset_counter at the end {r['reset_counter']}")
     if r["false_list"]:
         out.append(f"- FALSE closures (i, j, m, deg): {r['false_list']}")
+    if r["closure_list"]:
+        out.append(f"- every closure (i, j, correction m, its bound m, heading correction deg, error against truth m): "
+                   f"{r['closure_list']}")
     if r["stats"]:
         st = dict(r["stats"])
         if "verify_s" in st:

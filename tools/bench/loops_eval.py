@@ -51,6 +51,13 @@ def floor_of_layers(layers, elevations_m) -> dict[int, object]:
     return out
 
 
+@dataclass
+class RenderedLayer:
+    """A bare grid where a layer is expected (``grid``)."""
+
+    grid: object
+
+
 def occupied_cells(layer) -> np.ndarray:
     """Centres (N, 2) of the layer's occupied cells (map frame = building frame, m)."""
     g = layer.grid
