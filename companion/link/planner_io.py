@@ -21,6 +21,11 @@ hundreds of milliseconds, far more than the main loop may block, so:
 3. Every ``check_period_s`` (autopilot clock) the worker checks the rest of the followed
    trajectory against a newer map and, if the map now shows it blocked, plans again from where
    the vehicle is (``replans``); a failed plan is retried after ``retry_s``.
+4. With ``plan_ahead`` and the worker idle, the leg after the current item (point 1 -> point 2)
+   is planned while the vehicle flies to point 1 (``preplans``); when the autopilot moves on to
+   that item and the vehicle is within ``plan_ahead_join_m`` of point 1, it is followed at once
+   (``preplans_used``) instead of holding while a new plan is made. PX4 sends point 2 = point 1
+   when the vehicle will pause at the item (a hold time, the last item): nothing is planned ahead.
 
 :class:`PlannerNode` is that logic over plain arrays (``threaded=False`` runs the jobs inline, for
 tests); :class:`MavlinkPlanner` adds the MAVLink conversion and sends the answer with
@@ -73,7 +78,7 @@ def waypoints_message(block: np.ndarray, time_usec: int, commands=None) -> M.MAV
 # ------------------------------------------------------------------------------------------ the node
 @dataclass
 class _Job:
-    kind: str  # "plan" or "check"
+    kind: str  # "plan", "check" or "next" (point 1 -> point 2, ahead)
     t_s: float
     start_ned: np.ndarray
     target_ned: np.ndarray
@@ -116,8 +121,10 @@ class PlannerNode:
         self._last_check_s = -math.inf
         self._failed_target: np.ndarray | None = None
         self._failed_t_s = -math.inf
+        self._next: PlanState | None = None  # planned ahead: point 1 -> point 2
+        self._next_key: np.ndarray | None = None  # (2, 3) the points it was asked for (also when it failed)
         self.counters = {"requests": 0, "answers": 0, "holds": 0, "plans": 0, "replans": 0, "failures": 0,
-                         "checks": 0, "errors": 0}
+                         "checks": 0, "errors": 0, "preplans": 0, "preplans_used": 0}
         self.plan_ms: deque = deque(maxlen=200)
         self.cspace_ms: deque = deque(maxlen=200)
         self._events: list[dict] = []
@@ -160,7 +167,9 @@ class PlannerNode:
         if pos is not None and np.all(np.isfinite(target)):
             job = self._job
             pending = job is not None and job.kind == "plan" and not srv.needs_plan(target, _Probe(job.target_ned))
-            if srv.needs_plan(target) and not pending:
+            if srv.needs_plan(target) and not pending and self._take_next(t_s, pos, target):
+                pass  # the leg planned ahead is followed at once: no hold while planning
+            elif srv.needs_plan(target) and not pending:
                 if srv.plan is not None or self.hold_ned is None:
                     self.hold_ned = pos.copy()
                 srv.plan = None  # stop following a path to another target
@@ -172,6 +181,8 @@ class PlannerNode:
                   and t_s - self._last_check_s >= self.cfg.check_period_s):
                 self._last_check_s = t_s
                 self._submit(_Job("check", t_s, pos.copy(), target.copy(), self.snapshot(), plan=srv.plan))
+            elif srv.plan is not None and job is None and self.cfg.plan_ahead:
+                self._plan_ahead(t_s, target, req[2, 0:3])
         out = srv.follow(t_s, req, veh, self.hold_ned if srv.plan is None else None)
         if srv.plan is None:
             self.counters["holds"] += 1
@@ -181,6 +192,35 @@ class PlannerNode:
         if np.isfinite(out).any():
             self.counters["answers"] += 1
         return out
+
+    def _plan_ahead(self, t_s: float, target: np.ndarray, next_ned: np.ndarray) -> None:
+        """While following a plan to point 1, plan point 1 -> point 2 (the next item) once."""
+        tol = self.server.cfg.target_change_m
+        if not np.all(np.isfinite(next_ned)) or np.linalg.norm(next_ned - target) <= tol:
+            return  # no next item, or the vehicle stops here (PX4: point 2 = point 1 when it will pause)
+        key = np.array([target, next_ned])
+        if self._next_key is not None and np.abs(self._next_key - key).max() <= tol:
+            return  # done (or failed) already
+        self._next_key, self._next = key, None
+        self._submit(_Job("next", t_s, target.copy(), next_ned.copy(), self.snapshot()))
+
+    def _take_next(self, t_s: float, pos: np.ndarray, target: np.ndarray) -> bool:
+        """Install the plan made ahead for ``target`` if it starts where the vehicle is."""
+        nxt, srv = self._next, self.server
+        if nxt is None or srv.needs_plan(target, nxt) or np.linalg.norm(pos - nxt.path_ned[0]) > self.cfg.plan_ahead_join_m:
+            return False
+        self._next = None
+        self.counters["preplans_used"] += 1
+        srv.install(t_s, nxt)
+        self._failed_target = None
+        self._last_check_s = t_s
+        self.hold_ned = None
+        path = nxt.path_ned
+        self._events.append({"t_s": t_s, "event": "planner_plan", "target_ned": nxt.target_ned, "start_ned": path[0],
+                             "planned_ahead": True, "path_points": len(path),
+                             "path_length_m": float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))),
+                             "duration_s": nxt.traj.duration_s, "path_ned": np.round(path, 3)})
+        return True
 
     def _submit(self, job: _Job) -> None:
         self._job = job
@@ -201,6 +241,11 @@ class PlannerNode:
             self.counters["errors"] += 1
             log.warning("planner: %s", res.error)
         self.cspace_ms.append(res.cspace_ms)
+        if job.kind == "next":
+            self.counters["preplans"] += 1
+            self.plan_ms.append(res.plan_ms)
+            self._next = res.plan  # None: no path ahead; planned again when the target comes
+            return
         if job.kind == "check":
             self.counters["checks"] += 1
             if not res.blocked or srv.plan is not job.plan:

@@ -28,11 +28,25 @@ driver (``companion/link/planner_io.py``) calls :meth:`PlannerServer.plan_path` 
 thread, :meth:`PlannerServer.install` with the result, and :meth:`PlannerServer.follow` for
 every request (no planning: microseconds).
 
+Speed. PX4 1.11-1.14 puts no speed in the request (``ObstacleAvoidance::updateAvoidanceDesiredWaypoints``:
+points 1 and 2 carry NaN velocities; point 0 is the type-adapted target, NaN velocity for a
+position waypoint); PX4-Avoidance reads MPC_XY_CRUISE and the mission's DO_CHANGE_SPEED instead.
+Our autopilot's point 0 is its leg setpoint, whose velocity runs the leg at the mission's cruise
+speed (DO_CHANGE_SPEED, MPC_XY_CRUISE, climb and descent limits): :class:`MissionSpeed` takes the
+plateau of that speed, horizontal and vertical. A plan is made at the cruise speed known then (at
+most ``trajectory.max_speed_m_s``) and *followed* with a time scale ``rate`` (the reference time
+advances ``rate`` times simulated time; velocities scale by ``rate``, accelerations by ``rate``^2)
+so that each segment's peak speed is the requested one (a speed change, a climb, a first leg
+planned before any speed was seen), within the trajectory's speed and acceleration limits;
+``rate`` changes at most ``speed_slew_per_s``. No speed seen (NaN, zero: a PX4 point 0), or ``mission_speed`` off: rate 1,
+the configured speed.
+
 Frames: requests and answers NED; the configuration space is (north, east, up).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -55,8 +69,48 @@ class PlannerServerConfig(Section):
     qp_splits: int = param(6, "subdivisions of a minimum-snap trajectory that leaves free space before the stop-and-go fallback", "", ge=0, le=20)
     rescue_m: float = param(0.8, "a start outside free space (on the ground, close to a wall) is joined straight to the nearest free point this close (a goal: only straight above or below)", "m", ge=0.0, le=3.0)
     min_corridor_m: float = param(0.05, "narrowest trajectory corridor beside a segment (the corridor is the segment's clearance beyond the hard clearance, capped by trajectory.corridor_m; narrower: OSQP stops converging)", "m", ge=0.0, le=1.0)
+    mission_speed: bool = param(True, "fly the autopilot's cruise speed (read from point 0's velocity, see MissionSpeed), at most the trajectory's own limits; off: always trajectory.max_speed_m_s")
+    speed_slew_per_s: float = param(1.0, "how fast the time scale of a followed trajectory (flown speed / planned speed) may change", "1/s", ge=0.01, le=10.0)
+    max_segment_m: float = param(1.0, "straight path segments longer than this are divided (collinear points) so the trajectory can cruise between its rests", "m", ge=0.2, le=100.0)
     rrt: RrtStarConfig = RrtStarConfig()
     trajectory: TrajectoryConfig = TrajectoryConfig()
+
+
+class MissionSpeed:
+    """The speed the autopilot flies the mission at, from point 0's velocity (NED m/s) in its
+    requests: a horizontal (vertical) speed of at least ``min_m_s`` that changed less than
+    ``plateau_frac`` since the previous request, on a mostly horizontal (vertical) leg, is the
+    cruise (climb or descent) speed; it holds until the next plateau. NaN: none seen yet. Until
+    the first plateau, :attr:`xy_now_m_s` is the horizontal speed of the latest request (a leg
+    point still speeding up), NaN when it was NaN or under ``min_m_s``."""
+
+    def __init__(self, min_m_s: float = 0.05, plateau_frac: float = 0.03):
+        self.min_m_s, self.plateau_frac = min_m_s, plateau_frac
+        self.xy_m_s = math.nan
+        self.z_m_s = math.nan
+        self.xy_now_m_s = math.nan
+        self._prev: tuple[float, float] | None = None
+
+    @property
+    def xy_or_now_m_s(self) -> float:
+        """The cruise speed, or before it is known the leg point's current horizontal speed."""
+        return self.xy_m_s if math.isfinite(self.xy_m_s) else self.xy_now_m_s
+
+    def update(self, velocity_ned_m_s: np.ndarray) -> None:
+        v = np.asarray(velocity_ned_m_s, float)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            self._prev = None
+            self.xy_now_m_s = math.nan
+            return
+        h, z = float(np.hypot(v[0], v[1])), abs(float(v[2]))
+        self.xy_now_m_s = h if h >= self.min_m_s and z <= 0.15 * h else math.nan
+        prev, self._prev = self._prev, (h, z)
+        if prev is None:
+            return
+        if h >= self.min_m_s and z <= 0.15 * h and abs(h - prev[0]) <= max(self.plateau_frac * h, 0.005):
+            self.xy_m_s = h
+        if z >= self.min_m_s and h <= 0.15 * z and abs(z - prev[1]) <= max(self.plateau_frac * z, 0.005):
+            self.z_m_s = z
 
 
 @dataclass
@@ -67,6 +121,8 @@ class PlanState:
     t0_s: float
     tau_s: float  # reference time along the trajectory
     last_t_s: float
+    rate: float = 1.0  # time scale: d(tau)/dt (flown speed / planned speed), <= 1
+    peaks_m_s: np.ndarray | None = None  # (segments, 4) planned peaks: see segment_peaks
 
 
 def _to_up(p_ned: np.ndarray) -> np.ndarray:
@@ -92,6 +148,7 @@ class PlannerServer:
         self.plans = 0
         self.replans = 0
         self.last_result: PlanResult | None = None
+        self.speed = MissionSpeed()
 
     # ------------------------------------------------------------------ synchronous use
     def answer(self, t_s: float, request: np.ndarray, cspace: ConfigurationSpace,
@@ -155,12 +212,22 @@ class PlannerServer:
         def corridor_of(p_up: np.ndarray) -> np.ndarray:  # the room beside each segment (a door: cm)
             return np.clip(cs.min_clearance(p_up) - hard, self.cfg.min_corridor_m, widest)
 
+        tcfg = self.trajectory_config()
         try:
-            traj = safe_trajectory(path, is_free, self.cfg.trajectory, max_splits=self.cfg.qp_splits,
+            traj = safe_trajectory(densify(path, self.cfg.max_segment_m), is_free, tcfg, max_splits=self.cfg.qp_splits,
                                    corridor_of=corridor_of)
         except RuntimeError:  # overshoots at tight corners: stop at each corner instead (stays on the path)
-            traj = stop_and_go_trajectory(path, self.cfg.trajectory)
+            traj = stop_and_go_trajectory(path, tcfg)
         return PlanState(np.array(target_ned, float), _to_ned(path), traj, t_s, 0.0, t_s)
+
+    def trajectory_config(self) -> TrajectoryConfig:
+        """The trajectory configuration a plan is made with: the mission's cruise speed when known
+        (:attr:`speed`), at most ``trajectory.max_speed_m_s``."""
+        tc = self.cfg.trajectory
+        v = self.speed.xy_m_s
+        if not self.cfg.mission_speed or not math.isfinite(v) or v >= tc.max_speed_m_s:
+            return tc
+        return tc.model_copy(update={"max_speed_m_s": max(v, 0.05)})
 
     def install(self, t_s: float, plan: "PlanState | None", replan: bool = False) -> None:
         """Make ``plan`` (from :meth:`plan_path`, None: no path) the one followed from ``t_s``."""
@@ -170,13 +237,34 @@ class PlannerServer:
         if plan is not None:
             plan.t0_s = plan.last_t_s = t_s
             plan.tau_s = 0.0
+            plan.peaks_m_s = segment_peaks(plan.traj)
+            plan.rate = self.rate_goal(plan)  # from rest: no velocity jump
         self.plan = plan
+
+    def rate_goal(self, plan: PlanState) -> float:
+        """The time scale that flies ``plan``'s current segment at the mission's speed (horizontal
+        and vertical), never beyond the trajectory's limits (speed scales with the rate,
+        acceleration with its square); 1 (as planned) without a known speed."""
+        if not self.cfg.mission_speed:
+            return 1.0
+        if plan.peaks_m_s is None:
+            plan.peaks_m_s = segment_peaks(plan.traj)
+        n = len(plan.traj.durations)
+        i = min(int(np.searchsorted(np.cumsum(plan.traj.durations), plan.tau_s, side="right")), n - 1)
+        tc = self.cfg.trajectory
+        r = math.inf
+        for pk in plan.peaks_m_s[i:min(i + 2, n)]:  # this segment and the next: the slew is done before it
+            wants = [w / p for w, p in ((self.speed.xy_or_now_m_s, pk[0]), (self.speed.z_m_s, pk[1])) if math.isfinite(w) and p > 1e-3]
+            r = min(r, min(wants) if wants else 1.0, 1.02 * tc.max_speed_m_s / max(pk[2], 1e-3),
+                    math.sqrt(1.02 * tc.max_accel_m_s2 / max(pk[3], 1e-3)))
+        return float(max(r, 0.05))
 
     def follow(self, t_s: float, request: np.ndarray, vehicle_ned: np.ndarray | None = None,
                hold_ned: np.ndarray | None = None) -> np.ndarray:
         """The answer block for a request from the installed plan; without one (none yet, or
         none found) a hold at ``hold_ned`` (default: the vehicle)."""
         req = check_request(request)
+        self.speed.update(req[0, 3:6])
         pos = _position(req, vehicle_ned)
         out = np.full((ROWS, COLS), np.nan)
         if pos is None:
@@ -189,13 +277,19 @@ class PlannerServer:
             return out
         dt = max(0.0, t_s - p.last_t_s)
         p.last_t_s = t_s
+        step = self.cfg.speed_slew_per_s * dt
+        r_old = p.rate
+        p.rate = r_old + float(np.clip(self.rate_goal(p) - r_old, -step, step))
+        r_dot = (p.rate - r_old) / dt if dt > 0 else 0.0
         ref = p.traj.sample(p.tau_s)[0]
         if np.linalg.norm(_to_up(pos) - ref) < self.cfg.max_lag_m:
-            p.tau_s = min(p.traj.duration_s, p.tau_s + dt)
-        tq = min(p.traj.duration_s, p.tau_s + self.cfg.lookahead_s)
+            p.tau_s = min(p.traj.duration_s, p.tau_s + dt * p.rate)
+        tq = min(p.traj.duration_s, p.tau_s + self.cfg.lookahead_s * p.rate)
+        # time scaling tau(t): dx/dt = r x', d2x/dt2 = r^2 x'' + r_dot x'
         x = _to_ned(p.traj.sample(tq)[0])
-        v = _to_ned(p.traj.sample(tq, 1)[0])
-        a = _to_ned(p.traj.sample(tq, 2)[0])
+        v1 = _to_ned(p.traj.sample(tq, 1)[0])
+        v = p.rate * v1
+        a = p.rate ** 2 * _to_ned(p.traj.sample(tq, 2)[0]) + r_dot * v1
         out[0, 0:3], out[0, 3:6], out[0, 6:9] = x, v, a
         sp = np.hypot(v[0], v[1])
         out[0, 9] = np.arctan2(v[1], v[0]) if sp > 0.2 else (req[1, 9] if np.isfinite(req[1, 9]) else req[0, 9])
@@ -215,6 +309,27 @@ class PlannerServer:
         far = (np.linalg.norm(pts - ends[0], axis=1) > self.cfg.rescue_m + 0.3) & \
               (np.linalg.norm(pts - ends[1], axis=1) > self.cfg.rescue_m + 0.3)
         return bool(cs.is_free(pts[far]).all()) if far.any() else True
+
+
+def segment_peaks(traj: Trajectory, samples: int = 16) -> np.ndarray:
+    """(segments, 4): each segment's peak horizontal, vertical and total speed (m/s) and peak
+    acceleration (m/s^2)."""
+    T = traj.durations
+    s = (np.arange(samples) + 0.5) / samples
+    t = ((np.cumsum(T) - T)[:, None] + T[:, None] * s[None, :]).ravel()
+    v = traj.sample(t, 1).reshape(len(T), samples, 3)
+    a = traj.sample(t, 2).reshape(len(T), samples, 3)
+    return np.stack([np.hypot(v[..., 0], v[..., 1]).max(axis=1), np.abs(v[..., 2]).max(axis=1),
+                     np.linalg.norm(v, axis=2).max(axis=1), np.linalg.norm(a, axis=2).max(axis=1)], axis=1)
+
+
+def densify(path: np.ndarray, max_segment_m: float) -> np.ndarray:
+    """``path`` (K, 3) with each segment longer than ``max_segment_m`` divided evenly."""
+    out = [path[0]]
+    for p0, p1 in zip(path[:-1], path[1:]):
+        n = max(1, int(math.ceil(float(np.linalg.norm(p1 - p0)) / max_segment_m)))
+        out.extend(p0 + (p1 - p0) * (k / n) for k in range(1, n + 1))
+    return np.array(out)
 
 
 def check_request(request: np.ndarray) -> np.ndarray:

@@ -31,6 +31,8 @@ class PlanningConfig(Section):
     require_map: bool = param(True, "refuse to plan (answer a hold) while the map has no observed cell (SLAM off, or nothing seen yet); off: plan straight through unknown space")
     estimate_max_age_s: float = param(0.5, "an own pose estimate older than this is not used (point 0 of the request instead)", "s", ge=0.01, le=10.0)
     seed: int = param(0, "seed of the planner's random samples", "", ge=0)
+    plan_ahead: bool = param(True, "plan the leg after the current item (point 1 -> point 2) while flying to it, followed at once when the autopilot moves on (no hold while planning)")
+    plan_ahead_join_m: float = param(0.6, "a leg planned ahead is followed only when the vehicle is this close to its start (the item) as the autopilot moves on", "m", ge=0.05, le=5.0)
     map: MapPlanningConfig = MapPlanningConfig()
     server: PlannerServerConfig = PlannerServerConfig(rrt=RrtStarConfig(stop_after_solution=150))  # a few hundred ms: then answers
     goto: GotoConfig = GotoConfig()

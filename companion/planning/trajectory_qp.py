@@ -16,8 +16,10 @@ grown by ``corridor_m`` (per segment if given: the room the free space leaves be
 1 m door's segment gets a few centimetres; a box corridor, so the three axes are independent
 QPs; a caller with a configuration space checks the result and subdivides a segment that leaves
 free space, see :func:`safe_trajectory`). Segment
-durations come from a trapezoidal speed profile; if the result exceeds the speed or
-acceleration limit the durations are stretched and the QP solved again.
+durations come from a trapezoidal speed profile (``allocation``: one profile along the whole path
+that cruises between the rests and slows at turns, :func:`profile_durations`, falling back to
+rest-to-rest segments when that pace has no solution; or each segment rest-to-rest); if the result
+exceeds the speed or acceleration limit the durations are stretched and the QP solved again.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ class TrajectoryConfig(Section):
     corridor_m: float = param(0.2, "largest deviation from the straight path segments (per axis)", "m", ge=0.01, le=5.0)
     samples: int = param(8, "corridor checks per segment", "", ge=1, le=100)
     max_rescale: int = param(6, "times the durations may be stretched to meet the limits", "", ge=0, le=50)
+    allocation: str = param("profile", "segment durations: 'segment' each a rest-to-rest trapezoid (a lower bound), 'profile' one trapezoidal speed profile along the whole path, slowing at corners (a cruise speed between rests; see profile_durations)", pattern="^(segment|profile)$")
 
 
 @dataclass
@@ -92,6 +95,33 @@ def segment_durations(path: np.ndarray, v: float, a: float) -> np.ndarray:
     t_acc = v / a
     d_acc = v * t_acc
     return np.where(d >= d_acc, d / v + t_acc, 2.0 * np.sqrt(np.maximum(d, 1e-6) / a))
+
+
+def profile_durations(path: np.ndarray, v: float, a: float, corridor_m=None) -> np.ndarray:
+    """Segment times of one trapezoidal speed profile (cruise ``v`` m/s, ``a`` m/s^2) along the
+    whole path, at rest at both ends and capped at each interior waypoint by its turn
+    (``v (1 + cos turn) / 2``: straight on full speed, a right angle half, a reversal a stop) and,
+    at a turn, by the narrower corridor beside it (``sqrt(2 a corridor)``: the turn's radius)."""
+    path = np.asarray(path, float)
+    dv = np.diff(path, axis=0)
+    d = np.linalg.norm(dv, axis=1)
+    u = dv / np.maximum(d, 1e-9)[:, None]
+    cos_turn = np.sum(u[:-1] * u[1:], axis=1)
+    cap = np.zeros(len(path))
+    cap[1:-1] = v * np.clip(0.5 * (1.0 + cos_turn), 0.0, 1.0)
+    if corridor_m is not None and len(path) > 2:
+        c = np.broadcast_to(np.asarray(corridor_m, float), (len(d),))
+        turn = cos_turn < 0.985  # more than 10 degrees
+        cap[1:-1] = np.where(turn, np.minimum(cap[1:-1], np.sqrt(2.0 * a * np.minimum(c[:-1], c[1:]))), cap[1:-1])
+    w = cap.copy()
+    for i in range(len(d)):  # reachable accelerating forwards, then braking backwards
+        w[i + 1] = min(w[i + 1], math.sqrt(w[i] ** 2 + 2.0 * a * d[i])) if i + 1 < len(d) else 0.0
+    for i in range(len(d) - 1, -1, -1):
+        w[i] = min(w[i], math.sqrt(w[i + 1] ** 2 + 2.0 * a * d[i]))
+    v0, v1 = w[:-1], w[1:]
+    vp = np.minimum(v, np.sqrt(np.maximum(a * d + 0.5 * (v0 ** 2 + v1 ** 2), 1e-12)))
+    cruise = np.maximum(d - (2.0 * vp ** 2 - v0 ** 2 - v1 ** 2) / (2.0 * a), 0.0)
+    return np.maximum((2.0 * vp - v0 - v1) / a + cruise / vp, 1e-3)
 
 
 def _solve_axis(x: np.ndarray, T: np.ndarray, corridor, samples: int) -> np.ndarray:
@@ -153,6 +183,16 @@ def min_snap_trajectory(path: np.ndarray, cfg: TrajectoryConfig | None = None,
             raise ValueError(f"corridor_m must be {len(corridor)} finite widths >= 0, got {c}")
         corridor = np.minimum(corridor, c)
     T = segment_durations(path, cfg.max_speed_m_s, cfg.max_accel_m_s2)
+    if cfg.allocation == "profile":  # the smooth trajectory through a trapezoid's times needs ~1.6x its acceleration
+        try:
+            return _fit(path, profile_durations(path, cfg.max_speed_m_s, 0.6 * cfg.max_accel_m_s2, corridor), corridor, cfg)
+        except RuntimeError:  # no solution at that pace (tight corridors at corners): rest-to-rest segment times
+            pass
+    return _fit(path, T, corridor, cfg)
+
+
+def _fit(path: np.ndarray, T: np.ndarray, corridor: np.ndarray, cfg: TrajectoryConfig) -> Trajectory:
+    """Solve with durations ``T``, stretched until the speed and acceleration limits hold."""
     for _ in range(cfg.max_rescale + 1):
         coeffs = np.stack([_solve_axis(path[:, a], T, corridor, cfg.samples) for a in range(3)], axis=1)
         traj = Trajectory(coeffs, T.copy())
