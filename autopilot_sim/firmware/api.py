@@ -163,7 +163,7 @@ class AutopilotApi(Protocol):
     # --- path planner interface (TRAJECTORY_REPRESENTATION_WAYPOINTS, PX4 1.11-1.14) --------
     def planner_request(self, t_s: float) -> np.ndarray | None:
         """The 5x11 waypoint block to send to the planner (rows: current setpoint, current item,
-        next item; columns x y z vx vy vz ax ay az yaw yaw_rate; NaN unused), or None. Not None
+        next item, or the current item again when the vehicle stops there; columns x y z vx vy vz ax ay az yaw yaw_rate; NaN unused), or None. Not None
         while armed in an auto mode with COM_OBS_AVOID = 1 and a companion (compid 191) heartbeat
         within FH_CMP_LOSS_T; the server should send it at >= 5 Hz."""
     def planner_request_commands(self) -> list[int]:

@@ -10,7 +10,9 @@ vehicle is within its acceptance radius horizontally and NAV_MC_ALT_RAD vertical
 hold time (the leg point still finishes its stop at the item: the setpoint never jumps). With the
 planner the same leg point is only the *desired* setpoint, sent as point 0 of
 TRAJECTORY_REPRESENTATION_WAYPOINTS (point 1 the current item, point 2 the next one); the vehicle
-flies the planner's point 0, and holds when no valid answer came for FH_PLN_TOUT.
+flies the planner's point 0, and holds when no valid answer came for FH_PLN_TOUT. As PX4, point 2
+repeats point 1 when the vehicle will stop at the current item (:meth:`MissionExecutor.planner_rows`),
+so that a planner planning ahead never flies through it.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 
 from autopilot_sim.firmware.mission_planner import PLANNER_COLS, UINT16_MAX, PlannerLink, planner_cmd
 from autopilot_sim.firmware.mission_store import (
-    DO_CHANGE_SPEED, NAV_COMMANDS, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, ResolvedItem,
+    DO_CHANGE_SPEED, NAV_COMMANDS, NAV_LAND, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, ResolvedItem,
 )
 from autopilot_sim.firmware.params import ParamStore
 from autopilot_sim.firmware.trajectory import StraightLeg
@@ -131,20 +133,48 @@ class MissionExecutor:
         self.planner.on_answer(t_s, waypoints, valid_points)
 
     def planner_rows(self) -> tuple[np.ndarray, np.ndarray, int, int]:
-        """Rows 1 and 2 of the planner request (current item, next item) and their MAV_CMD."""
+        """Rows 1 and 2 of the planner request (current item, next item) and their MAV_CMD.
+
+        As PX4 1.11-1.14 (navigator ``Mission::set_mission_items`` leaves the triplet's next invalid,
+        "vehicle will be paused on current waypoint", and ``FlightTaskAuto`` then sends the current
+        target as the next one), point 2 equals point 1 (same row, same command) when the vehicle
+        stops at the current item: see :meth:`stops_at_current`. During the implicit take-off the
+        current item is the climb (MAV_CMD_NAV_TAKEOFF) and the next one the first item (PX4 uses
+        the mission item as the take-off's next position)."""
         r1 = np.full(PLANNER_COLS, np.nan)
         r2 = np.full(PLANNER_COLS, np.nan)
         c1 = c2 = UINT16_MAX
         if self.items and not self.finished:
             r1[0:3] = self.target
             r1[9] = self.yaw_target
-            c1 = planner_cmd(self.items[self.index].command)
-            nxt = self._next_nav(self.index + 1)
-            if nxt is not None:
+            item = self.items[self.index]
+            takeoff = self._implicit_takeoff()
+            if takeoff:
+                c1, nxt = NAV_TAKEOFF, self._next_nav(self.index)
+            else:
+                c1 = planner_cmd(item.command)
+                nxt = None if self.stops_at_current() else self._next_nav(self.index + 1)
+            if nxt is None:
+                r2, c2 = r1.copy(), c1
+            else:
                 r2[0:3] = np.where(np.isnan(nxt.target_ned_m), self.target, nxt.target_ned_m)
                 r2[9] = nxt.yaw_rad
-                c2 = planner_cmd(nxt.command)
+                c2 = UINT16_MAX if takeoff else planner_cmd(nxt.command)  # after the climb: a plain waypoint
         return r1, r2, c1, c2
+
+    def stops_at_current(self) -> bool:
+        """Whether the vehicle stops at the current item, so the planner gets no next one (PX4): a
+        hold time (param1 of NAV_WAYPOINT / NAV_LOITER_TIME; ``brake_for_hold``), autocontinue 0, a
+        loiter (a LOITER setpoint: ``FlightTaskAuto`` sets next = current), a landing, or no next
+        position item (the last one, or a return to launch comes first)."""
+        if not self.items or self.finished:
+            return True
+        item = self.items[self.index]
+        return (item.hold_s > 0.0 or not item.autocontinue or item.command in (NAV_LOITER_TIME, NAV_LAND)
+                or self._next_nav(self.index + 1) is None)
+
+    def _implicit_takeoff(self) -> bool:
+        return self.phase == self.CLIMB and not math.isnan(self.implicit_takeoff_z)
 
     @property
     def current_seq(self) -> int:
@@ -216,7 +246,13 @@ class MissionExecutor:
         return float(np.hypot(*(pos[:2] - self.target[:2]))) > self.items[self.index].acceptance_radius_m
 
     def _next_nav(self, start: int) -> ResolvedItem | None:
-        return next((it for it in self.items[start:] if it.command in NAV_COMMANDS and it.command != NAV_RETURN_TO_LAUNCH), None)
+        """The next position item from ``start``; None at a return to launch (the mission ends there)."""
+        for it in self.items[start:]:
+            if it.command == NAV_RETURN_TO_LAUNCH:
+                return None
+            if it.command in NAV_COMMANDS:
+                return it
+        return None
 
     def _advance(self, t_s: float, est: Estimate) -> None:
         self.index += 1

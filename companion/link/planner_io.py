@@ -25,7 +25,8 @@ hundreds of milliseconds, far more than the main loop may block, so:
    is planned while the vehicle flies to point 1 (``preplans``); when the autopilot moves on to
    that item and the vehicle is within ``plan_ahead_join_m`` of point 1, it is followed at once
    (``preplans_used``) instead of holding while a new plan is made. PX4 sends point 2 = point 1
-   when the vehicle will pause at the item (a hold time, the last item): nothing is planned ahead.
+   when the vehicle will pause at the item (a hold time, autocontinue 0, a loiter, a landing, the
+   last item, a return to launch next): nothing is planned ahead.
 
 :class:`PlannerNode` is that logic over plain arrays (``threaded=False`` runs the jobs inline, for
 tests); :class:`MavlinkPlanner` adds the MAVLink conversion and sends the answer with
