@@ -18,9 +18,11 @@ a killed run leaves them readable. SIGINT/SIGTERM stop it cleanly (lockstep peer
 SLAM (``slam.enabled``, default on): the pipeline's SLAM hook is
 :class:`companion.slam.online_slam.OnlineSlam` (a map layer per floor, scan-to-map corrections
 into EKF 1); its layers are written into ``--out DIR/maps`` (``floor_<k>.pgm/.yaml`` and
-``map_index.yaml``, :mod:`companion.slam.map_file`) every ``slam.save_interval_s`` and at exit,
+``map_index.yaml``, :mod:`companion.slam.map_file`; with the passages between floors learnt so
+far, ``passages.yaml``) every ``slam.save_interval_s`` and at exit,
 and published on ``companion/map/<floor>`` (nav_msgs/OccupancyGrid) at ``slam.publish_rate_hz``.
-With ``slam.map_file`` set, that saved map is loaded and the hook only localises in it.
+With ``slam.map_file`` set, that saved map is loaded (with its passages, so the planner can
+plan between floors) and the hook only localises in it.
 
 One main thread does all the work: Zenoh callbacks and the MAVLink receiver thread only put raw
 items into one inbox.
@@ -43,6 +45,7 @@ from companion.config import CompanionConfig
 from floorhop.config import load_config, save_config
 
 log = logging.getLogger(__name__)
+PASSAGES_EVERY = 6  # the passages (the slowest map file, 0.1-0.3 s in a large building) with every 6th map save
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -121,6 +124,7 @@ class CompanionNode:
         self.slam = self._build_slam(cfg)
         self.pipeline.slam = self.slam
         self.map_dir = None if out is None else out / "maps"
+        self._map_saves = 0
         self._t_map_saved = self._t_map_published = time.monotonic()
         self.link = MavlinkLink(cfg.mavlink, cfg.timesync)
         self.link.hold_housekeeping = cfg.lockstep.enabled
@@ -168,20 +172,24 @@ class CompanionNode:
             from companion.slam.map_file import load_map
 
             loaded = load_map(Path(cfg.slam.map_file), cfg.slam.same_floor_m)
-            log.info("SLAM: localisation only in %s (%d floors)", cfg.slam.map_file, len(loaded.layers))
+            log.info("SLAM: localisation only in %s (%d floors, %s)", cfg.slam.map_file, len(loaded.layers),
+                     "no passages saved" if loaded.passages is None else f"passages of {len(loaded.passages.counts)} layers")
             return OnlineSlam(cfg.slam, loaded.layers, localise_only=True, floor_elevation=floor_elevation)
         from companion.slam.loop_closure_io import build_slam_hook  # with slam.loop_closure.enabled: loop closure
 
         return build_slam_hook(cfg.slam, floor_elevation=floor_elevation, clock=time.thread_time)
 
-    def save_maps(self) -> None:
-        """Write the SLAM layers into ``--out DIR/maps`` (atomic files; nothing without --out)."""
+    def save_maps(self, final: bool = False) -> None:
+        """Write the SLAM layers into ``--out DIR/maps`` (atomic files; nothing without --out);
+        the passages every ``PASSAGES_EVERY``-th save and at the end (``final``)."""
         if self.slam is None or self.map_dir is None or self.slam.localise_only:
             return
         from companion.slam.map_file import save_map
 
+        self._map_saves += 1
         try:
-            save_map(self.map_dir, self.slam.map, self.slam.keyframes, self.pipeline.ekf.t_s)
+            save_map(self.map_dir, self.slam.map, self.slam.keyframes, self.pipeline.ekf.t_s,
+                     write_passages=final or self._map_saves % PASSAGES_EVERY == 1)
         except OSError as e:
             log.warning("could not write the maps into %s: %s", self.map_dir, e)
 
@@ -346,7 +354,7 @@ class CompanionNode:
             self._dispatch(self.pipeline.flush())
         except Exception:
             log.exception("final flush failed")
-        self.save_maps()
+        self.save_maps(final=True)
         if self.cfg.lockstep.enabled and self.zio is not None:
             try:
                 self.zio.send_ack(self.cfg.lockstep.peer, -1.0, None, leave=True)

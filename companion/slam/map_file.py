@@ -9,6 +9,16 @@ keyframes (id, time, layer, map pose). Every file is written atomically (a tempo
 the same directory, then ``os.replace``), the index last, so a reader never sees a partial file
 and a killed writer leaves the previous map intact.
 
+The passages between floors the companion learnt (:class:`companion.slam.passage_map.PassageMap`,
+the map's ``passages``) go into ``passages.yaml`` (format ``floorhop-passages-1``), written
+before the index, which names it (``passages: passages.yaml``): the configuration they were
+learnt with and their raw evidence (per layer id the beam counts per cell, the evidence for the
+slab over the top layer, the ceiling histograms, the vehicle's track), arrays as little-endian
+zlib+base64 blobs (``{dtype, shape, zlib_base64}``). :func:`load_map` loads them back (layer ids
+mapped to the loaded layers through the index's floors) as a frozen map on the loaded layers'
+``passages``, so the planner gets the same holes; an index without ``passages`` (an older map)
+loads with none, a broken passages file is refused like the other files.
+
 :func:`load_map` reads an index back into a :class:`MultiLayerMap` (occupied cells at
 ``+loaded_logodds``, free at ``-loaded_logodds``) for a localisation-only flight, refusing a
 broken file with a :class:`floorhop.errors.ConfigError` naming the file, line and reason.
@@ -17,20 +27,35 @@ Map frame: x north, y east (the companion's), poses (x, y, psi).
 
 from __future__ import annotations
 
+import base64
+import binascii
+import logging
 import os
 import tempfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pydantic
 import yaml
 
 from companion.slam.multilayer_map import MultiLayerMap
 from companion.slam.occupancy_grid import OccupancyGrid
+from companion.slam.passage_map import N_CHANNELS, PassageConfig, PassageEvidence, PassageMap
 from floorhop.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 INDEX_NAME = "map_index.yaml"
 FORMAT = "floorhop-map-1"
+PASSAGES_NAME = "passages.yaml"
+PASSAGES_FORMAT = "floorhop-passages-1"
+CHANNELS = ["open", "closed", "foot", "up"]  # the count channels, passage_map.OPEN, CLOSED, FOOT, UP
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml: the blobs are long strings
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_DTYPES = {"uint8": "u1", "uint16": "<u2", "int32": "<i4", "int64": "<i8", "float64": "<f8"}
+_COUNT_DTYPES = ("uint8", "uint16", "int32")  # counts: the narrowest that holds them (faster to compress)
 OCCUPIED_THRESH = 0.65
 FREE_THRESH = 0.196
 
@@ -109,8 +134,12 @@ def floor_numbers(layers: MultiLayerMap) -> dict[int, int]:
     return {l.id: k for k, l in enumerate(order)}
 
 
-def save_map(directory: Path, layers: MultiLayerMap, keyframes=(), stamp_s: float | None = None) -> list[Path]:
-    """Write every non-empty layer and the index into ``directory`` (created). Returns the paths."""
+def save_map(directory: Path, layers: MultiLayerMap, keyframes=(), stamp_s: float | None = None,
+             passages: PassageMap | None = None, write_passages: bool = True) -> list[Path]:
+    """Write every non-empty layer, the passages (``passages``, default the map's own
+    ``passages`` attribute; none: no file) and the index into ``directory`` (created). Returns
+    the paths. ``write_passages`` False keeps the passages file written by an earlier save (the
+    index names it if it exists): the passages are the slowest part, saved less often."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     nums = floor_numbers(layers)
@@ -133,9 +162,152 @@ def save_map(directory: Path, layers: MultiLayerMap, keyframes=(), stamp_s: floa
              "resolution_m": float(layers.resolution_m), "floors": floors,
              "keyframes": [{"id": int(kf.id), "t_s": float(kf.t_s), "layer": int(kf.layer_id),
                             "pose": [float(v) for v in kf.pose_xy_psi]} for kf in keyframes]}
+    passages = passages if passages is not None else getattr(layers, "passages", None)
+    if passages is not None and write_passages:
+        written.append(save_passages(d / PASSAGES_NAME, passages, layers, stamp_s))
+        index["passages"] = PASSAGES_NAME
+    elif passages is not None and (d / PASSAGES_NAME).exists():
+        index["passages"] = PASSAGES_NAME
     write_atomic(d / INDEX_NAME, yaml.safe_dump(index, sort_keys=False).encode())
     written.append(d / INDEX_NAME)
     return written
+
+
+# ------------------------------------------------------------------------------ passages
+def _blob(a: np.ndarray, dtype: str) -> dict:
+    a = np.ascontiguousarray(a, dtype=_DTYPES[dtype])
+    return {"dtype": dtype, "shape": [int(v) for v in a.shape],
+            "zlib_base64": base64.b64encode(zlib.compress(a.tobytes(), 1)).decode("ascii")}
+
+
+def save_passages(path: Path, passages: PassageMap, layers: MultiLayerMap | None = None,
+                  stamp_s: float | None = None) -> Path:
+    """Write a passage map's evidence into ``path`` (atomic; format in the module docstring).
+    ``layers``: the map, for each layer's floor number and elevation (informational; the loader
+    checks the elevation against the index's)."""
+    ev = passages.evidence()
+    nums = floor_numbers(layers) if layers is not None else {}
+    elev = {int(l.id): float(l.elevation_m) for l in layers.layers} if layers is not None else {}
+
+    def grids(d):
+        out = []
+        for lid in sorted(d):
+            origin, n = d[lid]
+            e = {"layer": int(lid)}
+            if lid in nums:
+                e.update(floor=int(nums[lid]), elevation_m=elev[lid])
+            top = int(n.max()) if n.size else 0
+            dtype = "uint8" if top < 256 else "uint16" if top < 65536 else "int32"
+            out.append({**e, "origin": [float(v) for v in origin], "counts": _blob(n, dtype)})
+        return out
+
+    doc = {"format": PASSAGES_FORMAT, "stamp_s": None if stamp_s is None else float(stamp_s),
+           "config": ev.config.model_dump(), "beams_used": {k: int(v) for k, v in ev.beams_used.items()},
+           "channels": CHANNELS, "layers": grids(ev.counts), "pending": grids(ev.pending),
+           "ceilings": [{"layer": int(k), "hist": _blob(h, "int64")} for k, h in sorted(ev.ceiling_hist.items())],
+           "track": _blob(ev.track.reshape(-1, 3), "float64")}
+    path = Path(path)
+    write_atomic(path, yaml.dump(doc, Dumper=_DUMPER, sort_keys=False).encode())
+    return path
+
+
+def _array(path, node, value: dict, key: str, dtypes: tuple[str, ...], ndim: int, *where) -> np.ndarray:
+    """Decode one ``{dtype, shape, zlib_base64}`` blob (``dtype`` one of ``dtypes``); ConfigError
+    with its line on a bad one."""
+    b = value.get(key)
+    if not isinstance(b, dict):
+        raise ConfigError(f"{path}: line {_line(node, *where, key)}: '{key}' must be a mapping {{dtype, shape, zlib_base64}}, got {'missing' if b is None else type(b).__name__}")
+    shape = b.get("shape")
+    dtype = b.get("dtype")
+    if dtype not in dtypes:
+        raise ConfigError(f"{path}: line {_line(node, *where, key, 'dtype')}: '{key}': dtype must be one of {list(dtypes)}, got {dtype!r}")
+    if not (isinstance(shape, list) and len(shape) == ndim and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in shape)):
+        raise ConfigError(f"{path}: line {_line(node, *where, key, 'shape')}: '{key}': shape must be {ndim} non-negative integers, got {shape!r}")
+    line = _line(node, *where, key, "zlib_base64")
+    try:
+        raw = zlib.decompress(base64.b64decode(str(b.get("zlib_base64", "")), validate=True))
+    except (binascii.Error, zlib.error, ValueError) as e:
+        raise ConfigError(f"{path}: line {line}: '{key}': data is not zlib+base64: {e}") from None
+    want = int(np.prod(shape)) * np.dtype(_DTYPES[dtype]).itemsize
+    if len(raw) != want:
+        raise ConfigError(f"{path}: line {line}: '{key}': data has {len(raw)} bytes, shape {shape} {dtype} needs {want}")
+    return np.frombuffer(raw, dtype=_DTYPES[dtype]).reshape(shape).astype(dtypes[-1])
+
+
+def _layer_id(path, node, e, *where) -> int:
+    lid = e.get("layer") if isinstance(e, dict) else None
+    if isinstance(lid, bool) or not isinstance(lid, int):
+        raise ConfigError(f"{path}: line {_line(node, *where)}: entry must be a mapping with an integer 'layer', got {e!r:.80}")
+    return lid
+
+
+def load_passages(path: Path, layer_map: dict[int, int] | None = None, elevations: dict[int, float] | None = None,
+                  same_floor_m: float = 1.0) -> PassageMap:
+    """A ``passages.yaml`` as a frozen :class:`PassageMap` (its saved configuration), layer ids
+    renamed by ``layer_map`` (saved id -> the loaded layer's id; entries of other ids dropped,
+    logged: a layer the index does not have, e.g. an empty one). ``elevations`` (saved id -> the
+    index's elevation m): a layer saved more than ``same_floor_m`` away is refused (another map)."""
+    path = Path(path)
+    node, doc = _compose(path, _LOADER)
+    if doc.get("format") != PASSAGES_FORMAT:
+        raise ConfigError(f"{path}: line {_line(node, 'format')}: 'format' must be {PASSAGES_FORMAT!r}, got {doc.get('format')!r}")
+    c = doc.get("config")
+    if not isinstance(c, dict):
+        raise ConfigError(f"{path}: line {_line(node, 'config')}: 'config' must be a mapping of the passage configuration")
+    try:
+        cfg = PassageConfig(**c)
+    except pydantic.ValidationError as e:
+        err = e.errors()[0]
+        key = err["loc"][0] if err["loc"] else None
+        raise ConfigError(f"{path}: line {_line(node, 'config', key)}: config.{key}: {err['msg']}") from None
+    used = doc.get("beams_used")
+    if not (isinstance(used, dict) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in used.values())):
+        raise ConfigError(f"{path}: line {_line(node, 'beams_used')}: 'beams_used' must map open/closed/foot to counts")
+    if doc.get("channels", CHANNELS) != CHANNELS:
+        raise ConfigError(f"{path}: line {_line(node, 'channels')}: 'channels' must be {CHANNELS}, got {doc.get('channels')!r}")
+    rename = (lambda lid: lid) if layer_map is None else layer_map.get
+
+    def grids(key: str) -> dict:
+        entries = doc.get(key) or []
+        if not isinstance(entries, list):
+            raise ConfigError(f"{path}: line {_line(node, key)}: '{key}' must be a list")
+        out = {}
+        for i, e in enumerate(entries):
+            lid = _layer_id(path, node, e, key, i)
+            o = e.get("origin")
+            if not (isinstance(o, list) and len(o) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in o)):
+                raise ConfigError(f"{path}: line {_line(node, key, i, 'origin')}: layer {lid}: 'origin' must be [north, east], got {o!r}")
+            if max(abs(v / cfg.resolution_m - round(v / cfg.resolution_m)) for v in o) > 1e-6:
+                raise ConfigError(f"{path}: line {_line(node, key, i, 'origin')}: layer {lid}: 'origin' {o} is not on the {cfg.resolution_m} m cells")
+            n = _array(path, node, e, "counts", _COUNT_DTYPES, 3, key, i)
+            if n.shape[0] != N_CHANNELS or (n.size and n.min() < 0):
+                raise ConfigError(f"{path}: line {_line(node, key, i, 'counts')}: layer {lid}: counts must be {N_CHANNELS} channels of non-negative counts, got shape {list(n.shape)}")
+            if elevations is not None and lid in elevations and "elevation_m" in e:
+                el = _num(path, node, e, "elevation_m", key, i)
+                if abs(el - elevations[lid]) >= same_floor_m:
+                    raise ConfigError(f"{path}: line {_line(node, key, i, 'elevation_m')}: layer {lid} at {el} m, the index has it at {elevations[lid]} m: passages of another map")
+            new = rename(lid)
+            if new is None:
+                log.warning("%s: %s of layer %d dropped: the map index has no such floor", path, key, lid)
+                continue
+            out[int(new)] = (np.array(o, float), n)
+        return out
+
+    counts, pending = grids("layers"), grids("pending")
+    hists = {}
+    ceilings = doc.get("ceilings") or []
+    if not isinstance(ceilings, list):
+        raise ConfigError(f"{path}: line {_line(node, 'ceilings')}: 'ceilings' must be a list")
+    for i, e in enumerate(ceilings):
+        lid = _layer_id(path, node, e, "ceilings", i)
+        h = _array(path, node, e, "hist", ("int64",), 1, "ceilings", i)
+        if rename(lid) is not None:
+            hists[int(rename(lid))] = h
+    track = _array(path, node, doc, "track", ("float64",), 2)
+    try:
+        return PassageMap.from_evidence(PassageEvidence(cfg, counts, pending, hists, track, dict(used)), frozen=True)
+    except ValueError as e:
+        raise ConfigError(f"{path}: line 1: inconsistent passage evidence: {e}") from None
 
 
 # ------------------------------------------------------------------------------ loading
@@ -144,17 +316,18 @@ class LoadedMap:
     layers: MultiLayerMap
     keyframes: list[dict]
     floors: list[dict]
+    passages: PassageMap | None = None  # also ``layers.passages`` (None: saved without)
 
 
-def _compose(path: Path):
+def _compose(path: Path, loader=yaml.SafeLoader):
     """YAML node tree of a file (for line numbers) and its plain value."""
     try:
         text = path.read_text()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from e
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        value = yaml.safe_load(text)
+        node = yaml.compose(text, Loader=loader)
+        value = yaml.load(text, Loader=loader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
@@ -256,4 +429,17 @@ def load_map(index_path: Path, same_floor_m: float = 1.0, loaded_logodds: float 
         pose = k.get("pose") if isinstance(k, dict) else None
         if not (isinstance(pose, list) and len(pose) == 3 and all(isinstance(v, (int, float)) for v in pose)):
             raise ConfigError(f"{p}: line {_line(node, 'keyframes', i, 'pose')}: keyframe {i}: 'pose' must be [x, y, psi]")
-    return LoadedMap(layers, kfs, floors)
+    passages = None
+    if idx.get("passages") is not None:  # (an older map has none)
+        name = idx["passages"]
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{p}: line {_line(node, 'passages')}: 'passages' must name the passages file, got {name!r}")
+        ids, elev = {}, {}
+        for i, (f, layer) in enumerate(zip(floors, layers.layers)):
+            lid = f.get("layer")
+            if isinstance(lid, bool) or not isinstance(lid, int) or lid in ids:
+                raise ConfigError(f"{p}: line {_line(node, 'floors', i, 'layer')}: floor {i}: 'layer' must be a unique integer id, got {lid!r}")
+            ids[lid], elev[lid] = layer.id, float(f["elevation_m"])
+        passages = load_passages(p.parent / name, ids, elev, same_floor_m)
+        layers.passages = passages
+    return LoadedMap(layers, kfs, floors, passages)

@@ -38,6 +38,12 @@ and crossed with the layers' *current* elevations at :meth:`PassageMap.snapshot`
 whose elevation is refined later (a provisional slab underside fixed once its surface is seen)
 still gets the crossing.
 
+Everything learnt is plain arrays (:class:`PassageEvidence`, :meth:`PassageMap.evidence`), which
+:mod:`companion.slam.map_file` saves with the map (``passages.yaml``) and
+:meth:`PassageMap.from_evidence` rebuilds: the same holes, centres and feet from the same counts.
+A map loaded for a localisation-only flight is *frozen* (:attr:`PassageMap.frozen`): its updates
+are no-ops, as the hook integrates nothing into the loaded layers.
+
 Frames: the level frame of the beams (x forward, y right, z down, m, from the body origin), the
 map frame (north, east) of the SLAM grids, heights up from the take-off floor. Grids as the SLAM
 grids: rows along east, columns along north, cell (row, col) centred at
@@ -64,6 +70,9 @@ OPEN, CLOSED, FOOT, UP = 0, 1, 2, 3  # UP: the open beams that were up beams (se
 _N_CHANNELS = 4
 _CEILING_BIN_M = 0.05  # the histogram of up-beam end heights above the top floor
 _CEILING_MAX_M = 15.0
+CEILING_BIN_M = _CEILING_BIN_M
+CEILING_BINS = int(round(_CEILING_MAX_M / _CEILING_BIN_M))  # bins of a ceiling histogram
+N_CHANNELS = _N_CHANNELS
 
 
 class PassageConfig(Section):
@@ -195,6 +204,23 @@ class _Counts:
         self.n[:, r0:r0 + other.n.shape[1], c0:c0 + other.n.shape[2]] += other.n
 
 
+@dataclass
+class PassageEvidence:
+    """What a :class:`PassageMap` learnt, as plain arrays (copies). ``counts`` and ``pending``:
+    per layer id ``(origin_xy_m (2,) north/east m of cell (0, 0)'s corner, counts (4, rows, cols)
+    int32: beams per cell, channels OPEN, CLOSED, FOOT, UP)``, ``pending`` the slab over a top
+    layer whose floor has no layer yet; ``ceiling_hist``: per layer id the (CEILING_BINS,) int64
+    histogram of up-beam end heights over it (bins of CEILING_BIN_M up from its elevation);
+    ``track`` (N, 3) the vehicle's centre (north, east, up m); ``beams_used`` totals per kind."""
+
+    config: PassageConfig
+    counts: dict[int, tuple[np.ndarray, np.ndarray]]
+    pending: dict[int, tuple[np.ndarray, np.ndarray]]
+    ceiling_hist: dict[int, np.ndarray]
+    track: np.ndarray
+    beams_used: dict[str, int]
+
+
 class PassageMap:
     """Passage evidence per map layer; see the module docstring. ``update(...)`` per scan,
     ``snapshot(floors)`` for the planner."""
@@ -211,13 +237,65 @@ class PassageMap:
         # floor (histogram, by its layer id) and the beams that went through it (by the same id)
         self.ceiling_hist: dict[int, np.ndarray] = {}
         self.pending: dict[int, _Counts] = {}
+        self.frozen = False  # a loaded map (localisation only): updates learn nothing
+
+    # ------------------------------------------------------------------ state
+    def evidence(self) -> PassageEvidence:
+        """A copy of everything learnt (see :class:`PassageEvidence`)."""
+        def grids(d):
+            return {int(k): (g.origin.copy(), g.n.copy()) for k, g in d.items()}
+
+        return PassageEvidence(self.cfg.model_copy(), grids(self.counts), grids(self.pending),
+                               {int(k): h.copy() for k, h in self.ceiling_hist.items()},
+                               self.track[: self.n_track].copy(), dict(self.beams_used))
+
+    @classmethod
+    def from_evidence(cls, ev: PassageEvidence, frozen: bool = False) -> "PassageMap":
+        """A map holding ``ev`` (copied; ValueError on inconsistent arrays), ``frozen``: its
+        updates are no-ops (a loaded map)."""
+        pm = cls(ev.config)
+        res = pm.cfg.resolution_m
+
+        def grid(what, lid, origin, n):
+            origin, n = np.asarray(origin, float), np.asarray(n)
+            if origin.shape != (2,) or not np.all(np.isfinite(origin)):
+                raise ValueError(f"{what} of layer {lid}: origin must be 2 finite numbers, got {origin}")
+            if np.abs(origin / res - np.round(origin / res)).max() > 1e-6:
+                raise ValueError(f"{what} of layer {lid}: origin {origin} is not on the {res} m cells")
+            if n.ndim != 3 or n.shape[0] != _N_CHANNELS or n.dtype.kind not in "iu" or (n.size and n.min() < 0):
+                raise ValueError(f"{what} of layer {lid}: counts must be ({_N_CHANNELS}, rows, cols) non-negative integers, got {n.dtype} {n.shape}")
+            g = _Counts(res)
+            if n.shape[1] and n.shape[2]:
+                g.origin, g.n = origin.copy(), n.astype(np.int32)
+            return g
+
+        pm.counts = {int(k): grid("counts", k, *v) for k, v in ev.counts.items()}
+        pm.pending = {int(k): grid("pending counts", k, *v) for k, v in ev.pending.items()}
+        for k, h in ev.ceiling_hist.items():
+            h = np.asarray(h)
+            if h.shape != (CEILING_BINS,) or h.dtype.kind not in "iu" or h.min() < 0:
+                raise ValueError(f"ceiling histogram of layer {k}: need ({CEILING_BINS},) non-negative integers, got {h.dtype} {h.shape}")
+            pm.ceiling_hist[int(k)] = h.astype(np.int64)
+        t = np.asarray(ev.track, float)
+        if t.ndim != 2 or t.shape[1] != 3 or not np.all(np.isfinite(t)):
+            raise ValueError(f"track must be (N, 3) finite (north, east, up), got {t.shape}")
+        pm.track = np.empty((max(1024, len(t)), 3))
+        pm.track[: len(t)] = t
+        pm.n_track = len(t)
+        if set(ev.beams_used) != set(pm.beams_used):
+            raise ValueError(f"beams_used must have the keys {sorted(pm.beams_used)}, got {sorted(ev.beams_used)}")
+        pm.beams_used = {k: int(v) for k, v in ev.beams_used.items()}
+        pm.frozen = bool(frozen)
+        return pm
 
     # ------------------------------------------------------------------ evidence
     def update(self, beams: MirrorSegments, pose_xy_psi: np.ndarray, z_m: float,
                floors: Sequence[tuple[int, float]]) -> dict:
         """One scan's mirror beams with the vehicle's map pose (north, east, yaw rad) and height
         (m up), against ``floors`` ``[(layer_id, elevation_m), ...]``. Returns the beams counted
-        per kind in this update."""
+        per kind in this update (none when :attr:`frozen`)."""
+        if self.frozen:
+            return {"open": 0, "closed": 0, "foot": 0}
         cfg = self.cfg
         pose = np.asarray(pose_xy_psi, float)
         if not (np.all(np.isfinite(pose)) and math.isfinite(z_m)):
@@ -336,6 +414,8 @@ class PassageMap:
         """:meth:`update` from a raw scan (the pipeline's hook; every ``every_n_scans``-th call):
         the mirror beams of ``head`` at the scan's per-beam roll and pitch, the floors of the map
         ``layers`` (``.id``, ``.elevation_m``)."""
+        if self.frozen:
+            return {"open": 0, "closed": 0, "foot": 0}
         self._scans += 1
         if (self._scans - 1) % self.cfg.every_n_scans:
             return {"open": 0, "closed": 0, "foot": 0}
@@ -460,12 +540,16 @@ def _clean(mask: np.ndarray, radius_cells: float, min_cells: int) -> np.ndarray:
 
 def passage_map_of(slam, cfg: PassageConfig | None = None) -> PassageMap | None:
     """The :class:`PassageMap` of a SLAM hook's multi-layer map (``slam.map``), created and
-    attached as ``slam.map.passages`` on first use; None for a hook without a map or one that
-    only localises (a loaded map: nothing is learnt)."""
+    attached as ``slam.map.passages`` on first use; None for a hook without a map. A hook that
+    only localises (a loaded map) gets the passages loaded with its map
+    (:func:`companion.slam.map_file.load_map`: :attr:`PassageMap.frozen`, nothing is learnt),
+    None when it has none (a map saved without them); it never gets a new one."""
     mlmap = getattr(slam, "map", None)
-    if mlmap is None or not hasattr(mlmap, "layers") or getattr(slam, "localise_only", False):
+    if mlmap is None or not hasattr(mlmap, "layers"):
         return None
     pm = getattr(mlmap, "passages", None)
+    if getattr(slam, "localise_only", False):
+        return pm if isinstance(pm, PassageMap) and pm.frozen else None
     if pm is None:
         pm = PassageMap(cfg)
         mlmap.passages = pm
