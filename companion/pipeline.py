@@ -607,6 +607,14 @@ class Pipeline:
         self._t_last_status = t_s
         out.append(StatusOutput(t_s, self.status(t_s)))
 
+    def _inertial_health(self) -> dict:
+        """The laser odometry's inertial velocity filter (issue #7: its biases and drag, to tell a
+        flight's along-corridor drift from the recordings)."""
+        kf = self.odometry.inertial
+        return {"velocity_m_s": kf.x[2:4], "accel_bias_m_s2": kf.x[4:6], "drag_bias_m_s2": kf.x[6:8],
+                "drag_c_1_s": float(kf.x[8]), "drag_significant": bool(kf.drag_significant),
+                "drag_velocity_updates": int(kf.drag_velocity_updates), "observed_directions": int(kf.observed_directions)}
+
     def status(self, t_s: float) -> dict:
         """Floor, health and per-module CPU time (s) and share of one core over the data so far."""
         a = self.altitude.state()
@@ -627,6 +635,7 @@ class Pipeline:
                 "gyro_bias_rad_s": float(self.odometry.gyro_bias),
                 "reset_counter": int(self.ekf.reset_counter),
                 "deferred_altitude": int(self.altitude.deferred),
+                "inertial": self._inertial_health(),
             },
             "counts": dict(self.counts),
             **({"loop_closure": _closure_counters(self.slam)} if hasattr(self.slam, "closures") else {}),

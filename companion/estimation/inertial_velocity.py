@@ -25,6 +25,17 @@ vehicle stopped. So (:meth:`InertialVelocityKF.update_drag`):
   the same update fed back on itself: a tilt wobble in the body accelerometer moved the
   velocity, whose error then correlated with the accelerometer and drove ``c`` to twice its value;
 * ``c`` is kept ``>= 0``.
+
+Biases in flight (issue #7). The levelled force is levelled with the autopilot's attitude (EKF2,
+which fuses this filter's own velocity), so ``b`` is the accelerometer's body x/y bias ``beta``
+plus what that attitude makes of it (its own bias estimate, its tilt error); ``d`` is ``beta``
+itself, the one velocity reference independent of the attitude where the matches observe nothing
+along a corridor. So ``d`` walks no faster than the accelerometer's bias instability (a free
+``d`` soaked up the drag residual of a velocity driven off by a tilt error: recorded flight,
+``d_x`` +0.06 m/s^2 in 7 s and the velocity +0.29 m/s off), and a shared random walk
+``shared_bias_walk`` (``beta``'s own; the laser odometry passes 6e-3) moves ``b`` and ``d`` together (correlated process noise;
+``shared_bias_sigma`` the same for the initial covariance), so a drag residual explained as a
+change of ``beta`` corrects the prediction's bias too.
 """
 
 from __future__ import annotations
@@ -56,10 +67,14 @@ class InertialVelocityKF:
     def __init__(self, accel_noise: float, bias_walk: float, bias_sigma: float, pos_sigma: float,
                  info_floor: float, gate: float, drag_bias_walk: float = 0.0, drag_bias_sigma: float = 0.1,
                  drag_c0: float = 0.0, drag_c_sigma: float = 0.0, drag_c_walk: float = 0.0,
-                 drag_learn_v_sigma: float = 0.05, drag_significance: float = 3.0):
+                 drag_learn_v_sigma: float = 0.05, drag_significance: float = 3.0,
+                 shared_bias_walk: float = 0.0, shared_bias_sigma: float = 0.0):
         if drag_c0 < 0:
             raise ValueError(f"drag_c0 must be >= 0 (drag opposes the motion), got {drag_c0}")
+        if shared_bias_walk < 0 or shared_bias_sigma < 0:
+            raise ValueError(f"shared_bias_walk and shared_bias_sigma must be >= 0, got {shared_bias_walk}, {shared_bias_sigma}")
         self.qa, self.qb, self.qd, self.qc = accel_noise ** 2, bias_walk ** 2, drag_bias_walk ** 2, drag_c_walk ** 2
+        self.qs = shared_bias_walk ** 2
         self.pos_var, self.info_floor, self.gate2 = pos_sigma ** 2, info_floor, gate ** 2
         self.drag_learn_v_var = drag_learn_v_sigma ** 2
         self.drag_significance = drag_significance
@@ -67,6 +82,7 @@ class InertialVelocityKF:
         self.x[8] = drag_c0
         self.P = np.diag([0.0, 0.0, 0.5 ** 2, 0.5 ** 2, bias_sigma ** 2, bias_sigma ** 2,
                           drag_bias_sigma ** 2, drag_bias_sigma ** 2, drag_c_sigma ** 2])
+        self.P[4:8, 4:8] += shared_bias_sigma ** 2 * np.kron(np.ones((2, 2)), np.eye(2))  # b = beta + ..., d = beta + ...
         self.started = False
         self.slips = 0
         self.drag_rejected = 0
@@ -96,6 +112,8 @@ class InertialVelocityKF:
         Q[2:4, 2:4] = np.eye(2) * self.qa * dt
         Q[4:6, 4:6] = np.eye(2) * self.qb * dt
         Q[6:8, 6:8] = np.eye(2) * self.qd * dt
+        if self.qs > 0:  # the accelerometer's own bias moves b and d alike (module docstring)
+            Q[4:8, 4:8] += self.qs * dt * np.kron(np.ones((2, 2)), np.eye(2))
         Q[8, 8] = self.qc * dt
         self.P = F @ self.P @ F.T + Q
 

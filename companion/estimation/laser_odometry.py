@@ -82,7 +82,9 @@ class LaserOdometryConfig(Section):
     drag_sigma_m_s2: float = param(0.05, "inertial velocity filter: std of the drag model per scan interval (noise, vibration, rotor-speed changes)", "m/s^2", ge=1e-4)
     drag_learn_velocity_sigma_m_s: float = param(0.05, "inertial velocity filter: the drag over mass is learnt only while the velocity's std is below this (the matches observe it), never from the filter's own inertial velocity", "m/s", ge=1e-4)
     drag_significance: float = param(3.0, "inertial velocity filter: the drag measures the velocity only once the learnt drag over mass exceeds this many of its std (a vehicle without drag never does)", "", ge=0.0)
-    drag_bias_walk_m_s3: float = param(0.01, "inertial velocity filter: random walk of the drag measurement's bias (accelerometer bias, wind)", "m/s^2/sqrt(s)", ge=0.0)
+    drag_bias_walk_m_s3: float = param(0.01, "inertial velocity filter: random walk of the drag measurement's own bias beyond the shared accelerometer bias (drag model misfit, wind). Where the matches observe nothing along a corridor the drag is the only velocity reference independent of the autopilot's attitude, and a freely walking bias soaks up its residual (issue #7: 0.003 with shared_bias_walk_m_s3 0.006 held the velocity in flight, tests/unit/test_flight_drift.py; not the default yet, see BENCHMARKS.md)", "m/s^2/sqrt(s)", ge=0.0)
+    shared_bias_walk_m_s3: float = param(0.0, "inertial velocity filter: random walk of the accelerometer's own body x/y bias (its bias instability; the simulator's IMU: 6e-3), which moves the levelled force's bias and the drag measurement's bias alike (correlated process noise of the two; issue #7, tests/unit/test_flight_drift.py); 0: b and d independent", "m/s^2/sqrt(s)", ge=0.0)
+    shared_bias_sigma_m_s2: float = param(0.0, "inertial velocity filter: initial std of that shared bias", "m/s^2", ge=0.0)
     inertial_prior_floor_m: float = param(0.005, "translation std added to every motion prior when the inertial velocity filter predicts it (a weak prior lets the match slide along a corridor by millimetres a scan)", "m", ge=1e-4)
     match_gate_sigma: float = param(5.0, "inertial velocity filter: a match this many std off the prediction is a slip (position follows, velocity kept)", "", ge=1.0)
 
@@ -151,7 +153,7 @@ class LaserOdometry:
                                            c.match_position_sigma_m, c.match_information_floor, c.match_gate_sigma,
                                            c.drag_bias_walk_m_s3, c.accel_bias_sigma_m_s2, c.drag_c0_1_s,
                                            c.drag_c_sigma_1_s, c.drag_c_walk, c.drag_learn_velocity_sigma_m_s,
-                                           c.drag_significance)
+                                           c.drag_significance, c.shared_bias_walk_m_s3, c.shared_bias_sigma_m_s2)
 
     def reset(self, pose=(0.0, 0.0, 0.0)) -> None:
         """Start over at ``pose`` (odometry frame); the next scan becomes the keyframe."""
