@@ -217,18 +217,14 @@ class _CellSampler:
         return np.array([xy[0], xy[1], rng.uniform(z0, z1)])
 
 
-class ReachableSampler:
+class ReachableSampler(_CellSampler):
     """Uniform samples in the free space *reachable* from the start (per-layer connected
     components joined through the shafts): samples in closed rooms or behind walls can never join
     the tree and would only waste iterations."""
 
     def __init__(self, cs: ConfigurationSpace, start: np.ndarray):
-        self.cs = cs
         self.masks = cs.reachable_cells(start)
-        self.cells = [np.argwhere(m) for m in self.masks]  # (row, col)
-        heights = np.array([np.diff(cs.layer_z_range(k))[0] for k in range(len(self.masks))])
-        vol = np.array([len(c) for c in self.cells]) * heights
-        self.p = vol / vol.sum() if vol.sum() > 0 else None
+        super().__init__(cs, [np.argwhere(m) for m in self.masks])  # (row, col)
 
     def reaches(self, q: np.ndarray) -> bool:
         cs = self.cs
@@ -238,13 +234,6 @@ class ReachableSampler:
             return False
         rows, cols = self.masks[layer].shape
         return bool(0 <= c[0] < cols and 0 <= c[1] < rows and self.masks[layer][c[1], c[0]])
-
-    def sample(self, rng: np.random.Generator) -> np.ndarray:
-        k = int(rng.choice(len(self.cells), p=self.p))
-        r, c = self.cells[k][rng.integers(len(self.cells[k]))]
-        z0, z1 = self.cs.layer_z_range(k)
-        xy = self.cs.origin + (np.array([c, r]) + rng.random(2)) * self.cs.res
-        return np.array([xy[0], xy[1], rng.uniform(z0, z1)])
 
 
 def _point_at(path: np.ndarray, cum: np.ndarray, s: float) -> tuple[int, np.ndarray]:
