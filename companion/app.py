@@ -125,6 +125,7 @@ class CompanionNode:
         self.pipeline.slam = self.slam
         self.map_dir = None if out is None else out / "maps"
         self._map_saves = 0
+        self._closures_written = 0
         self._t_map_saved = self._t_map_published = time.monotonic()
         self.link = MavlinkLink(cfg.mavlink, cfg.timesync)
         self.link.hold_housekeeping = cfg.lockstep.enabled
@@ -289,7 +290,7 @@ class CompanionNode:
 
     # -------------------------------------------------------------------------- outputs
     def _dispatch(self, outs: list) -> None:
-        from companion.pipeline import FloorOutput, ObstacleOutput, OdometryOutput, ScanDone, StatusOutput
+        from companion.pipeline import FloorOutput, ObstacleOutput, OdometryOutput, ScanDone, StatusOutput, closure_event
 
         if not outs:
             return
@@ -327,6 +328,10 @@ class CompanionNode:
                     st["planning"] = self.planner.status()
                     for ev in self.planner.events():
                         self.recorder.write("events", ev)
+                closures = getattr(self.slam, "closures", None) or []
+                for c in closures[self._closures_written:]:  # each accepted loop closure, once
+                    self.recorder.write("events", closure_event(c))
+                self._closures_written = len(closures)
                 self.recorder.write("status", st)
                 if self.zio is not None:
                     self.zio.publish_status(st)

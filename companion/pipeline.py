@@ -203,6 +203,16 @@ def _closure_counters(slam) -> dict:
     return out
 
 
+def closure_event(c) -> dict:
+    """An accepted loop closure (``ClosureRecord``) as an ``events.jsonl`` line: keyframes, their
+    times, floor, source, the relative pose (x, y m, psi rad; the new keyframe in the old one's
+    frame), the verifier's score and correction, whether the map was re-rendered."""
+    return {"t_s": float(c.t_new_s), "event": "loop_closure", "old_id": int(c.old_id), "new_id": int(c.new_id),
+            "t_old_s": float(c.t_old_s), "floor": int(c.floor), "source": c.source,
+            "z_xy_psi": [float(v) for v in c.z_xy_psi], "score": float(c.score), "correction_m": float(c.correction_m),
+            "applied": bool(c.applied)}
+
+
 def json_ready(o):
     """A status value made JSON-safe: numpy scalars and arrays to Python, non-finite floats to
     None (JSON has no NaN), recursively."""

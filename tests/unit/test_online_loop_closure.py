@@ -126,6 +126,12 @@ def test_the_status_reports_the_closures(loop):
     assert lc["accepted"] == len(hook.closures) >= 1 and lc["applied"] == sum(c.applied for c in hook.closures)
     assert lc["verifications"] >= lc["accepted"] and lc["keyframes"] == len(hook.keyframes)
     assert lc["last"]["new_id"] == hook.closures[-1].new_id and lc["last"]["source"] in ("visual", "proximity")
+    from companion.pipeline import closure_event
+
+    ev = json.loads(json.dumps(closure_event(hook.closures[0])))  # as the companion writes it to events.jsonl
+    c = hook.closures[0]
+    assert ev["event"] == "loop_closure" and (ev["old_id"], ev["new_id"]) == (c.old_id, c.new_id)
+    assert ev["t_old_s"] < ev["t_s"] and np.allclose(ev["z_xy_psi"], c.z_xy_psi)
 
 
 def test_the_layer_is_rerendered_at_the_corrected_poses(loop):
