@@ -123,6 +123,7 @@ class PlannerNode:
         self._failed_target: np.ndarray | None = None
         self._failed_t_s = -math.inf
         self._next: PlanState | None = None  # planned ahead: point 1 -> point 2
+        self._next_ms = (float("nan"), float("nan"))  # plan and configuration-space ms of the plan made ahead
         self._next_key: np.ndarray | None = None  # (2, 3) the points it was asked for (also when it failed)
         self.counters = {"requests": 0, "answers": 0, "holds": 0, "plans": 0, "replans": 0, "failures": 0,
                          "checks": 0, "errors": 0, "preplans": 0, "preplans_used": 0}
@@ -219,6 +220,7 @@ class PlannerNode:
         path = nxt.path_ned
         self._events.append({"t_s": t_s, "event": "planner_plan", "target_ned": nxt.target_ned, "start_ned": path[0],
                              "planned_ahead": True, "path_points": len(path),
+                             "plan_ms": self._next_ms[0], "cspace_ms": self._next_ms[1],
                              "path_length_m": float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1))),
                              "duration_s": nxt.traj.duration_s, "path_ned": np.round(path, 3)})
         return True
@@ -246,6 +248,7 @@ class PlannerNode:
             self.counters["preplans"] += 1
             self.plan_ms.append(res.plan_ms)
             self._next = res.plan  # None: no path ahead; planned again when the target comes
+            self._next_ms = (res.plan_ms, res.cspace_ms)
             return
         if job.kind == "check":
             self.counters["checks"] += 1

@@ -165,7 +165,8 @@ def test_companion_reports_its_plans(flight):
           f"path lengths {np.round([p['path_length_m'] for p in plans], 2).tolist()} m")
     assert len(plans) >= 3  # take-off, A, back
     assert any(p["path_points"] >= 3 for p in plans)  # a leg that is not a straight line
-    assert st and st[-1]["answers"] > 50 and st[-1]["plans"] >= 3
+    assert st and st[-1]["answers"] > 50 and st[-1]["plans"] + st[-1]["preplans_used"] >= 3  # a leg may be planned ahead
+    assert sum(bool(p.get("planned_ahead")) for p in plans) == st[-1]["preplans_used"]
 
 
 # --- go-to goal in offboard (issue 7, part 2) ----------------------------------------------------
