@@ -13,8 +13,7 @@ north ring corridor of floor 0 after the first corner ``d_x`` rose 0.08 -> 0.14 
 while ``b_x`` stayed 0.013 -> 0.025, the along-corridor velocity error grew +0.05 -> +0.29 m/s
 and the estimate error to 0.92 m. With ``d`` walking at 0.003 and a shared walk of 0.006 (the
 accelerometer's bias instability) moving ``b`` and ``d`` together: the same replay, 0.38 m
-(docs/BENCHMARKS.md, "Inertial velocity in flight"). Not the default yet: in SITL flights the
-landing error grew with it (0.05 -> 0.25 m on one seed), not yet understood.
+(docs/BENCHMARKS.md, "Inertial velocity in flight"; the default since the end of session 4).
 
 Synthetic route: take-off and 1 m/s (with a slow +-0.08 m/s speed wobble) along a corridor whose
 matches observe both directions (``c``, ``b``, ``d`` learnt), then 20 s where they observe only
@@ -35,7 +34,7 @@ from companion.estimation.laser_odometry import LaserOdometryConfig
 DT = 0.025  # scan period (s)
 SUB = 25  # IMU substeps per scan (1 ms)
 C_TRUE = 0.25  # drag over mass of the simulator's airframe (1/s)
-SHARED = {"drag_bias_walk_m_s3": 0.003, "shared_bias_walk_m_s3": 0.006}  # the shared bias walk (not the default yet)
+OLD = {"drag_bias_walk_m_s3": 0.01, "shared_bias_walk_m_s3": 0.0}  # the filter before the shared walk (independent biases)
 
 
 def _filter(cfg: LaserOdometryConfig) -> InertialVelocityKF:
@@ -92,11 +91,11 @@ def _fly(kf: InertialVelocityKF, seed: int, kind: str, size_m_s2: float = 0.04):
 
 
 # measured max along-corridor velocity errors over seeds 0-3 (m/s; the tests run 0-2):
-#   ekf2_bias: shared walk 0.035-0.057, default 0.090-0.111;  tilt: shared walk 0.083-0.111, default 0.147-0.169
+#   ekf2_bias: shared walk 0.035-0.057, before 0.090-0.111;  tilt: shared walk 0.083-0.111, before 0.147-0.169
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("kind, limit", [("ekf2_bias", 0.07), ("tilt", 0.125)])
 def test_a_bias_change_in_a_degenerate_corridor_is_held_by_the_drag(kind, limit, seed):
-    kf = _filter(LaserOdometryConfig(**SHARED))
+    kf = _filter(LaserOdometryConfig())
     ev = _fly(kf, seed, kind)
     assert kf.drag_significant  # learnt before the corridor: the drag measures the velocity in it
     assert ev.max() < limit
@@ -105,9 +104,9 @@ def test_a_bias_change_in_a_degenerate_corridor_is_held_by_the_drag(kind, limit,
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("kind, limit", [("ekf2_bias", 0.085), ("tilt", 0.14)])
 def test_independent_biases_let_the_velocity_run_off(kind, limit, seed):
-    """The mechanism on the same data, with the default filter: independent ``b`` and ``d``,
-    ``d`` walking at 0.01."""
-    kf = _filter(LaserOdometryConfig())
+    """The mechanism on the same data, with the filter before the shared walk: independent
+    ``b`` and ``d``, ``d`` walking at 0.01."""
+    kf = _filter(LaserOdometryConfig(**OLD))
     ev = _fly(kf, seed, kind)
     assert ev.max() > limit
     if kind == "tilt":
@@ -115,7 +114,7 @@ def test_independent_biases_let_the_velocity_run_off(kind, limit, seed):
 
 
 def test_without_a_disturbance_both_hold_the_velocity():
-    for cfg in (LaserOdometryConfig(**SHARED), LaserOdometryConfig()):
+    for cfg in (LaserOdometryConfig(), LaserOdometryConfig(**OLD)):
         for kind in ("ekf2_bias", "tilt"):
             assert _fly(_filter(cfg), 5, kind, size_m_s2=0.0).max() < 0.06
 

@@ -95,7 +95,10 @@ def loop():
     # 45 m, so its keyframe edges and bounds say so (2 % of distance, 3 sigma + 1.5 m, no heading bound)
     return fly(LOOP, 0.0, seed=3, sets=("slam.min_score=1.0", "slam.integrate_matched_only=false",
                                         "slam.loop_closure.place_recognition.max_candidates=1",
-                                        *DRIFTING_FRONT_END),
+                                        *DRIFTING_FRONT_END,
+                                        # the inertial filter as when the thresholds below were measured:
+                                        # this test is about the closure on an injected drift
+                                        "odometry.shared_bias_walk_m_s3=0", "odometry.drag_bias_walk_m_s3=0.01"),
                drift=(math.radians(0.25), 1.02), record_jobs=True)
 
 
