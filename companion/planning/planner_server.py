@@ -103,11 +103,12 @@ class MissionSpeed:
             self.xy_now_m_s = math.nan
             return
         h, z = float(np.hypot(v[0], v[1])), abs(float(v[2]))
-        self.xy_now_m_s = h if h >= self.min_m_s and z <= 0.15 * h else math.nan
+        horizontal = h >= self.min_m_s and z <= 0.15 * h
+        self.xy_now_m_s = h if horizontal else math.nan
         prev, self._prev = self._prev, (h, z)
         if prev is None:
             return
-        if h >= self.min_m_s and z <= 0.15 * h and abs(h - prev[0]) <= max(self.plateau_frac * h, 0.005):
+        if horizontal and abs(h - prev[0]) <= max(self.plateau_frac * h, 0.005):
             self.xy_m_s = h
         if z >= self.min_m_s and h <= 0.15 * z and abs(z - prev[1]) <= max(self.plateau_frac * z, 0.005):
             self.z_m_s = z
@@ -247,8 +248,6 @@ class PlannerServer:
         acceleration with its square); 1 (as planned) without a known speed."""
         if not self.cfg.mission_speed:
             return 1.0
-        if plan.peaks_m_s is None:
-            plan.peaks_m_s = segment_peaks(plan.traj)
         n = len(plan.traj.durations)
         i = min(int(np.searchsorted(np.cumsum(plan.traj.durations), plan.tau_s, side="right")), n - 1)
         tc = self.cfg.trajectory

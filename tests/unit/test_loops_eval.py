@@ -135,6 +135,23 @@ def test_the_far_side_of_a_shaft_wall_is_not_taken_for_it(building):
     assert r["measured_faces"] == 0 and all(all(v is None for v in f["fits"].values()) for f in r["faces"])
 
 
+def test_the_far_side_of_the_wall_mapped_a_few_cm_off_is_not_mixed_into_the_face(building):
+    # Both floors' maps 6 cm south (-x) of the truth: the shaft's faces move alike on both, so the
+    # floors coincide. Floor 0 also saw the shaft wall's far side (x = 5.95, from the room to the
+    # north), now in the cells centred 7.5 cm behind the face x = 5.8, half-way to the far side:
+    # not the face (a fit taking them said the floors were 7 cm apart, as the carried route's
+    # map did).
+    base = _shaft_points() - [0.06, 0.0]
+    far = np.stack([np.full(200, 5.95 - 0.06 - 0.012), np.linspace(2.9, 5.2, 200)], axis=1)
+    r = ev.shaft_alignment({0: _layer(np.concatenate([base, far]), 0.0), 1: _layer(base, 3.6)}, building)
+    face = next(f for f in r["faces"] if f["a"] == [5.8, 2.8])
+    assert face["fits"][0]["cells"] == face["fits"][1]["cells"]
+    assert abs(face["d_offset_m"]) < 1e-6 and r["worst_m"] < 1e-6
+    # the far side alone, 2 cm off (cells 10 cm behind the face, 5 cm from the far side): never the face
+    only_far = ev.shaft_alignment({0: _layer(far + [0.04, 0.0], 0.0), 1: _layer(far + [0.04, 0.0], 3.6)}, building)
+    assert all(all(v is None for v in f["fits"].values()) for f in only_far["faces"])
+
+
 def test_wall_error_of_cells_on_and_off_the_walls(building):
     segs = building.true_wall_segments(0, height_m=lr.FLIGHT_HEIGHT_M)
     on = np.array([0.5 * (a + b) for a, b in segs[:200]])

@@ -236,8 +236,8 @@ def evaluate(run: Run, building, truth_fn) -> dict:
         "sources": {src: sum(c.source == src for c in recs) for src in sorted({c.source for c in recs})},
         "applied": sum(bool(c.applied) for c in recs),
         "false_list": [(c.i, c.j, round(c.err_xy_m, 3), round(c.err_deg, 2)) for c in checks if c.false],
-        "closure_list": [(c.i, c.j, round(r.correction_m, 2), round(getattr(r, "max_correction_m", math.nan), 2),
-                          round(math.degrees(getattr(r, "correction_theta_rad", math.nan)), 2), round(c.err_xy_m, 2))
+        "closure_list": [(c.i, c.j, round(r.correction_m, 2), round(r.max_correction_m, 2),
+                          round(math.degrees(r.correction_theta_rad), 2), round(c.err_xy_m, 2))
                          for r, c in zip(recs, checks)] if len(recs) == len(checks) else [],
         "stats": dict(getattr(slam, "stats", {}) or {}) if recs or hasattr(slam, "closures") else {},
         "frame_steps": len(getattr(slam, "frame_steps", []) or []),

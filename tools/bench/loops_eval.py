@@ -16,7 +16,9 @@ Metrics:
   ``tests/unit/test_online_slam.py``), mean and 90th percentile.
 - :func:`shaft_alignment`: floors aligned in plan view. For each face of the stairwell shaft (the
   edges of the upper floor's slab hole, which the shaft's walls line), the occupied cells of each
-  floor's layer within ``band_m`` of it (its ends left out) are fitted with a line (total least
+  floor's layer within ``band_m`` of it (its ends left out) and nearer to it than to any other
+  true wall face (the shaft wall's far side, seen from a room, is 0.15-0.2 m behind: a map a few
+  cm off would otherwise mix the wall's two faces in one fit) are fitted with a line (total least
   squares): its offset along the face normal and its angle. Between the floors: the offset and
   angle differences and the worst plan displacement over the face, ``|d_off| + L/2 |sin d_angle|``;
   and the mean nearest-cell distance between the two floors' shaft-wall cells (symmetric); without
@@ -143,11 +145,13 @@ def shaft_faces(building) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
 
 
 def _fit_face(cells: np.ndarray, a: np.ndarray, b: np.ndarray, inside: np.ndarray, band_m: float, behind_m: float,
-              end_margin_m: float, min_cells: int, min_span: float):
+              end_margin_m: float, min_cells: int, min_span: float, wall_segments: np.ndarray | None = None):
     """Fit of the cells lining the face a->b seen from the shaft (``inside``: a point of the
-    shaft): within ``band_m`` in front of it or ``behind_m`` behind it (less than the wall's
-    thickness, so the wall's other face, seen from a corridor or a room, is not taken), its ends
-    left out; None if fewer than ``min_cells`` or spanning less than ``min_span`` of the face."""
+    shaft): within ``band_m`` in front of it or ``behind_m`` behind it, its ends left out, and
+    (with ``wall_segments``, the floor's true wall faces) strictly nearer to this face than to any
+    wall face off its line (so the wall's other face, seen from a corridor or a room, is not taken,
+    nor a cell half-way between the two); None if fewer than ``min_cells`` or spanning less than
+    ``min_span`` of the face."""
     u = (b - a) / np.linalg.norm(b - a)
     n = np.array([-u[1], u[0]])
     if (inside - a) @ n < 0:
@@ -156,6 +160,12 @@ def _fit_face(cells: np.ndarray, a: np.ndarray, b: np.ndarray, inside: np.ndarra
     r = cells - a
     along, across = r @ u, r @ n
     sel = (across <= band_m) & (across >= -behind_m) & (along >= end_margin_m) & (along <= L - end_margin_m)
+    if wall_segments is not None and len(wall_segments) and sel.any():
+        ends = np.abs((wall_segments - a) @ n)  # (K, 2): the segments' ends off the face's line
+        other = wall_segments[~np.all(ends < 0.01, axis=1)]
+        if len(other):
+            idx = np.flatnonzero(sel)
+            sel[idx[np.abs(across[idx]) >= _point_segment_distance(cells[idx], other) - 1e-3]] = False
     if sel.sum() < min_cells or np.ptp(along[sel]) < min_span * (L - 2 * end_margin_m):
         return None, sel
     q = cells[sel]
@@ -178,6 +188,7 @@ def shaft_alignment(layers_by_floor: dict, building, band_m: float = 0.2, behind
     floors = sorted(layers_by_floor)
     faces = shaft_faces(building)
     cells = {k: occupied_cells(layers_by_floor[k]) for k in floors}
+    segs = {k: building.true_wall_segments(k, height_m=FLIGHT_HEIGHT_M) for k in floors}
     out = {"faces": [], "worst_m": math.nan, "chamfer_m": math.nan, "measured_faces": 0, "box_chamfer_m": math.nan,
            "box_cells": (0, 0)}
     shaft_cells = {k: [] for k in floors}
@@ -185,7 +196,7 @@ def shaft_alignment(layers_by_floor: dict, building, band_m: float = 0.2, behind
     for a, b, inside in faces:
         fits = {}
         for k in floors:
-            fit, sel = _fit_face(cells[k], a, b, inside, band_m, behind_m, end_margin_m, min_cells, min_span)
+            fit, sel = _fit_face(cells[k], a, b, inside, band_m, behind_m, end_margin_m, min_cells, min_span, segs[k])
             fits[k] = fit
             shaft_cells[k].append(cells[k][sel])
         entry = {"a": a.tolist(), "b": b.tolist(), "fits": fits}
