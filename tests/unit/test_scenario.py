@@ -122,6 +122,11 @@ def test_shipped_scenarios_are_the_papers_experiments():
     r = big.route(b)
     assert r.length_m() >= 400.0
     assert set(floor_indices(b, [-w.ned_m[2] for w in r.waypoints]).tolist()) == {0, 1}
+    # the paper's vehicle closed loops there (issue 6); pass-through corners accepted 0.25 m out
+    # (the turn cuts a corner by about its acceptance radius, against a 0.5 m position limit)
+    assert "slam.loop_closure.enabled=true" in [x.lower() for x in big.companion_overrides()]
+    assert big.mission.acceptance_m <= 0.25
+    assert all(w.acceptance_m is None or w.acceptance_m <= 0.25 for w in big.mission.waypoints)
     hover = load_scenario("hover_lab", check=False)
     assert hover.mission.waypoints[0].hold_s == 60
     ret = load_scenario("two_floor_return", check=False)
