@@ -14,6 +14,9 @@ the next one: housekeeping messages (HEARTBEAT, TIMESYNC, SET_MESSAGE_INTERVAL) 
 sent just before the next frame's ODOMETRY, and the pose is not extrapolated between frames. With ``--out DIR`` it writes the resolved
 configuration, ``odometry.csv``, ``status.jsonl`` and ``events.jsonl``, flushed line by line so
 a killed run leaves them readable. SIGINT/SIGTERM stop it cleanly (lockstep peers leave).
+With ``--record-inputs FILE`` (``--record-images`` too) every sample pushed into the pipeline, and
+each flush, is appended to FILE (:mod:`companion.input_record_io`) for an offline replay
+(``python -m tools.replay_inputs``).
 
 SLAM (``slam.enabled``, default on): the pipeline's SLAM hook is
 :class:`companion.slam.online_slam.OnlineSlam` (a map layer per floor, scan-to-map corrections
@@ -43,6 +46,7 @@ from pathlib import Path
 
 from companion.config import CompanionConfig
 from floorhop.config import load_config, save_config
+from floorhop.errors import ConfigError
 
 log = logging.getLogger(__name__)
 PASSAGES_EVERY = 6  # the passages (the slowest map file, 0.1-0.3 s in a large building) with every 6th map save
@@ -58,6 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", metavar="NAME", help="vehicle name in the Zenoh keys (default mav1)")
     p.add_argument("--out", metavar="DIR", help="directory for the resolved config, odometry.csv, status.jsonl, events.jsonl")
     p.add_argument("--duration", type=float, default=math.inf, help="stop after this many wall-clock seconds (default: until interrupted)")
+    p.add_argument("--record-inputs", metavar="FILE", help="record every sample pushed into the pipeline (and its flushes) into FILE "
+                   "for an offline replay (python -m tools.replay_inputs; companion/input_record_io.py)")
+    p.add_argument("--record-images", action="store_true", help="with --record-inputs: record the camera images too (large)")
 
 
 def build_config(args) -> CompanionConfig:
@@ -114,11 +121,17 @@ class Recorder:
 class CompanionNode:
     """The running companion: links, pipeline, recorder; ``step`` is one main-loop iteration."""
 
-    def __init__(self, cfg: CompanionConfig, out: Path | None = None, use_zenoh: bool = True):
+    def __init__(self, cfg: CompanionConfig, out: Path | None = None, use_zenoh: bool = True,
+                 record_inputs: Path | None = None, record_images: bool = False):
         from companion.link.mavlink_link import MavlinkLink, MavlinkReceiver
         from companion.pipeline import Pipeline
 
         self.cfg = cfg
+        self.inputs = None  # the input recording (--record-inputs): every pushed sample and flush
+        if record_inputs is not None:
+            from companion.input_record_io import InputRecorder
+
+            self.inputs = InputRecorder(record_inputs, images=record_images)
         self.inbox: queue.Queue = queue.Queue(maxsize=20000)
         self.pipeline = Pipeline(cfg, cpu_clock=time.thread_time)
         self.slam = self._build_slam(cfg)
@@ -252,7 +265,7 @@ class CompanionNode:
             if self._scan_wait_since is None:
                 self._scan_wait_since = now
             elif now - self._scan_wait_since > self.cfg.lockstep.grace_s:
-                self._dispatch(self.pipeline.flush())
+                self._dispatch(self._flush())
         else:
             self._scan_wait_since = None
         self.lower_altitude.service()  # the altitude filter's lower_setpoint -> DO_REPOSITION (companion/link/lower_altitude.py)
@@ -272,7 +285,7 @@ class CompanionNode:
             if self.planner is not None and msg.get_type() in self.planner.MESSAGES:
                 self.planner.on_message(msg)
             if sample is not None:
-                self._dispatch(self.pipeline.push(sample))
+                self._dispatch(self._push(sample))
             return
         try:
             s = scan_sample(payload) if kind == "laser" else image_sample(payload)
@@ -286,7 +299,17 @@ class CompanionNode:
                 self.counters["no_timesync"] += 1
                 return
             s.t_s = self.link.timesync.to_autopilot_s(s.t_s)
-        self._dispatch(self.pipeline.push(s))
+        self._dispatch(self._push(s))
+
+    def _push(self, sample) -> list:
+        if self.inputs is not None:
+            self.inputs.write(sample)
+        return self.pipeline.push(sample)
+
+    def _flush(self) -> list:
+        if self.inputs is not None:
+            self.inputs.mark_flush()
+        return self.pipeline.flush()
 
     # -------------------------------------------------------------------------- outputs
     def _dispatch(self, outs: list) -> None:
@@ -356,9 +379,11 @@ class CompanionNode:
 
     def close(self) -> None:
         try:
-            self._dispatch(self.pipeline.flush())
+            self._dispatch(self._flush())
         except Exception:
             log.exception("final flush failed")
+        if self.inputs is not None:
+            self.inputs.close()
         self.save_maps(final=True)
         if self.cfg.lockstep.enabled and self.zio is not None:
             try:
@@ -380,7 +405,11 @@ class CompanionNode:
 def run(args) -> int:
     cfg = build_config(args)
     out = Path(args.out) if getattr(args, "out", None) else None
-    node = CompanionNode(cfg, out, use_zenoh=not getattr(args, "no_zenoh", False))
+    rec = getattr(args, "record_inputs", None)
+    if getattr(args, "record_images", False) and not rec:
+        raise ConfigError("--record-images needs --record-inputs FILE")
+    node = CompanionNode(cfg, out, use_zenoh=not getattr(args, "no_zenoh", False),
+                         record_inputs=Path(rec) if rec else None, record_images=getattr(args, "record_images", False))
 
     def on_signal(signum, frame):
         log.info("signal %d: stopping", signum)

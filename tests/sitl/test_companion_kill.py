@@ -58,7 +58,7 @@ def killed_run(tmp_path_factory):
     offset = 24000 + 10 * (os.getpid() % 500)
     env = dict(os.environ, MAVLINK20="1")
     p = subprocess.run([sys.executable, "-m", "floorhop", "fly", str(sc), "--out", str(out), "--port-offset", str(offset),
-                        "--no-camera", "--kill-companion-after-item", str(KILL_AFTER_ITEM)],
+                        "--no-camera", "--kill-companion-after-item", str(KILL_AFTER_ITEM), "--record-inputs"],
                        capture_output=True, text=True, timeout=600, env=env)
     return p, out
 
@@ -79,6 +79,8 @@ def test_the_failsafe_run_passes_its_expectations(killed_run):
     flight = json.loads((out / "flight.json").read_text())
     assert flight["exit_codes"]["sim"] == 0 and "companion" not in flight["exit_codes"]  # killed, not stopped
     assert flight["kill"]["trigger"] == f"after mission item {KILL_AFTER_ITEM} was reached"
+    from companion.input_record_io import read_inputs  # the SIGKILLed companion's input recording reads back
+    assert sum(1 for s in read_inputs(out / "companion" / "inputs.bin") if type(s).__name__ == "SweptScanSample") > 100
 
 
 def test_the_autopilot_detects_the_loss_holds_then_lands_as_its_parameters_say(killed_run):
