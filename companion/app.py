@@ -146,7 +146,8 @@ class CompanionNode:
         if out is not None:
             save_config(cfg, out / "companion_config.yaml")
         self.counters = {"laser": 0, "camera": 0, "laser_bad": 0, "camera_bad": 0, "no_timesync": 0,
-                         "inbox_dropped": 0, "odometry_sent": 0, "obstacles_sent": 0, "acks": 0}
+                         "inbox_dropped": 0, "odometry_sent": 0, "obstacles_sent": 0, "acks": 0,
+                         "grace_flushes": 0}  # scans matched before the attitude covering their sweep came (lockstep.grace_s)
         self._stop = threading.Event()
         self._scan_wait_since: float | None = None
         self._last_release = time.monotonic()
@@ -265,6 +266,7 @@ class CompanionNode:
             if self._scan_wait_since is None:
                 self._scan_wait_since = now
             elif now - self._scan_wait_since > self.cfg.lockstep.grace_s:
+                self.counters["grace_flushes"] += 1
                 self._dispatch(self._flush())
         else:
             self._scan_wait_since = None

@@ -292,6 +292,32 @@ def test_the_companion_records_what_it_pushes_and_closes_with_a_flush_mark(tmp_p
     assert got[2].t_s == pytest.approx(0.05) and got[0].ranges_m.dtype == np.float32
 
 
+def test_a_scan_matched_before_its_attitude_came_is_counted(tmp_path):
+    # no ATTITUDE at all: the scans wait lockstep.grace_s (0 here), then are matched anyway; the
+    # status counts each such flush (under CPU load they change what the estimator sees)
+    from autopilot_sim.sensors.config import LaserConfig
+    from autopilot_sim.sensors.laser import Laser
+    from autopilot_sim.world.building_file import load_building
+    from autopilot_sim.world.raycast import Raycaster
+    from companion.app import CompanionNode
+    from floorhop.geometry import euler_to_rot
+    from floorhop.msgs import encode_laser_scan
+
+    cfg = CompanionConfig()
+    cfg.mavlink.url = "udpout:127.0.0.1:9"
+    cfg.lockstep.grace_s = 0.0
+    node = CompanionNode(cfg, use_zenoh=False, record_inputs=tmp_path / "inputs.bin")
+    laser = Laser(LaserConfig(), Raycaster(load_building("lab")), np.random.default_rng(0))
+    R = euler_to_rot(0.0, 0.0, 0.3)
+    node.deliver(("laser", encode_laser_scan(laser.scan(0.0, lambda t: (np.tile([4.0, 3.0, -1.0], (len(t), 1)), np.tile(R, (len(t), 1, 1)))))))
+    node.step(0.0)  # the scan starts waiting
+    assert node.counters["grace_flushes"] == 0 and node.pipeline.pending_scans == 1
+    node.step(0.0)  # waited longer than grace_s: matched anyway, counted
+    assert node.counters["grace_flushes"] == 1 and node.pipeline.pending_scans == 0
+    node.close()
+    assert [type(g) for g in read_inputs(tmp_path / "inputs.bin")] == [SweptScanSample, FlushMark, FlushMark]
+
+
 def test_the_command_lines_take_the_flags(tmp_path):
     from companion import app
     from floorhop.errors import ConfigError
