@@ -118,6 +118,30 @@ class Recorder:
                 f.close()
 
 
+def build_slam(cfg: CompanionConfig, altitude):
+    """The pipeline's SLAM hook for ``cfg`` (None with SLAM off): localisation only on
+    ``slam.map_file``, else the online SLAM (with loop closure when enabled); ``altitude`` is the
+    pipeline's altitude filter (its floors give each layer's elevation). Used by the app and by
+    ``tools/replay_inputs.py``, so a replay runs the flight's own hook."""
+    if not cfg.slam.enabled:
+        return None
+    from companion.slam.online_slam import OnlineSlam
+
+    def floor_elevation(k: int) -> float:
+        return float(altitude.floors[min(max(k, 0), len(altitude.floors) - 1)])
+
+    if cfg.slam.map_file:
+        from companion.slam.map_file import load_map
+
+        loaded = load_map(Path(cfg.slam.map_file), cfg.slam.same_floor_m)
+        log.info("SLAM: localisation only in %s (%d floors, %s)", cfg.slam.map_file, len(loaded.layers),
+                 "no passages saved" if loaded.passages is None else f"passages of {len(loaded.passages.counts)} layers")
+        return OnlineSlam(cfg.slam, loaded.layers, localise_only=True, floor_elevation=floor_elevation)
+    from companion.slam.loop_closure_io import build_slam_hook  # with slam.loop_closure.enabled: loop closure
+
+    return build_slam_hook(cfg.slam, floor_elevation=floor_elevation, clock=time.thread_time)
+
+
 class CompanionNode:
     """The running companion: links, pipeline, recorder; ``step`` is one main-loop iteration."""
 
@@ -174,25 +198,7 @@ class CompanionNode:
                  cfg.zenoh.connect if use_zenoh else "off", ", lockstep" if cfg.lockstep.enabled else "")
 
     def _build_slam(self, cfg: CompanionConfig):
-        if not cfg.slam.enabled:
-            return None
-        from companion.slam.online_slam import OnlineSlam
-
-        alt = self.pipeline.altitude
-
-        def floor_elevation(k: int) -> float:
-            return float(alt.floors[min(max(k, 0), len(alt.floors) - 1)])
-
-        if cfg.slam.map_file:
-            from companion.slam.map_file import load_map
-
-            loaded = load_map(Path(cfg.slam.map_file), cfg.slam.same_floor_m)
-            log.info("SLAM: localisation only in %s (%d floors, %s)", cfg.slam.map_file, len(loaded.layers),
-                     "no passages saved" if loaded.passages is None else f"passages of {len(loaded.passages.counts)} layers")
-            return OnlineSlam(cfg.slam, loaded.layers, localise_only=True, floor_elevation=floor_elevation)
-        from companion.slam.loop_closure_io import build_slam_hook  # with slam.loop_closure.enabled: loop closure
-
-        return build_slam_hook(cfg.slam, floor_elevation=floor_elevation, clock=time.thread_time)
+        return build_slam(cfg, self.pipeline.altitude)
 
     def save_maps(self, final: bool = False) -> None:
         """Write the SLAM layers into ``--out DIR/maps`` (atomic files; nothing without --out);

@@ -7,7 +7,7 @@
 ``companion/companion_config.yaml``, ``sim/truth.csv``) or the path of an inputs file
 (``floorhop companion --record-inputs FILE``). The configuration is the flight's own
 (``companion_config.yaml``, or ``--config FILE`` instead) with the ``--set`` overrides on top;
-the pipeline gets the SLAM hook the app builds for it (``CompanionNode._build_slam``), is fed
+the pipeline gets the SLAM hook the app builds for it (``companion.app.build_slam``), is fed
 every recorded sample in recorded order and flushed where the app flushed
 (:class:`companion.input_record_io.FlushMark`). No CPU clock is attached, so the replay is
 deterministic (except with ``slam.loop_closure.worker=thread``: set ``...worker=inline``).
@@ -29,7 +29,6 @@ import logging
 import math
 import sys
 import time
-import types
 from collections import Counter
 from pathlib import Path
 
@@ -91,12 +90,12 @@ def common_times(a_s: np.ndarray, b_s: np.ndarray, tol_s: float = 1.5e-6) -> tup
 
 def build_pipeline(cfg):
     """The pipeline and the SLAM hook exactly as ``floorhop companion`` builds them, without a CPU clock."""
-    from companion.app import CompanionNode
+    from companion.app import build_slam
     from companion.pipeline import Pipeline
 
     pipe = Pipeline(cfg)
-    # the app's own builder (it reads only .pipeline): the same hook, map file and loop closure included
-    pipe.slam = CompanionNode._build_slam(types.SimpleNamespace(pipeline=pipe), cfg)
+    # the app's own builder: the same hook, map file and loop closure included
+    pipe.slam = build_slam(cfg, pipe.altitude)
     return pipe
 
 
