@@ -26,7 +26,7 @@ no visual loop closure (place recognition needs the images); raw MAVLink/Zenoh m
 other threads (a ``worker="thread"`` loop closure's timing).
 
 Size, measured on a 10 s synthetic stream at the rates SITL sends
-(``docs/bench_fragments/input_record.md``: ``SimulatedFlight`` scans of 1081 beams at 40 Hz, ATTITUDE and HIGHRES_IMU
+(``docs/BENCHMARKS.md``, "Companion input recording": ``SimulatedFlight`` scans of 1081 beams at 40 Hz, ATTITUDE and HIGHRES_IMU
 at 100 Hz, baro 20 Hz, LOCAL_POSITION_NED 10 Hz): 15.6 MB per minute of flight without images
 (about 310 MB for a 20-minute ``two_floor_loops_large`` flight; a scan frame is 4.6 kB), 70 MB
 per minute with the default camera (376 x 240 mono at 10 Hz). Writing costs about 18 us per

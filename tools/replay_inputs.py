@@ -204,7 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     poses = np.array(rows, dtype=float).reshape(-1, 7)
     span = f"{poses[0, 0]:.1f}-{poses[-1, 0]:.1f} s" if len(poses) else "no poses"
     mb = inputs.stat().st_size / 1e6
-    rate = f", {mb / (poses[-1, 0] - poses[0, 0]) * 60:.1f} MB/min" if len(poses) > 1 and poses[-1, 0] > poses[0, 0] else ""
+    whole = not math.isfinite(args.until)  # the file's rate only when the whole of it was replayed
+    rate = (f", {mb / (poses[-1, 0] - poses[0, 0]) * 60:.1f} MB/min"
+            if whole and len(poses) > 1 and poses[-1, 0] > poses[0, 0] else "")
     print(f"replayed {inputs} ({mb:.1f} MB{rate}, images {'on' if meta.get('images') else 'off'}, config {cfg_file or 'defaults'}"
           f"{', ' + str(len(args.set)) + ' override(s)' if args.set else ''}) in {wall:.1f} s wall: {len(poses)} poses, {span}")
     print("samples: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
