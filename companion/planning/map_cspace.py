@@ -38,7 +38,7 @@ that underside, :func:`floor_maps` adds a *provisional* floor ``provisional_slab
 ``cspace.unknown_is_free``), its passage the cells seen through; the top layer's ceiling is
 then the underside. Without that evidence (never under a hole) no floor is added: no path. One climb through a stairwell leaves a narrow learnt passage (about the
 vehicle's width); on the companion's map it costs no more planning time than the true hole
-would (docs/bench_fragments/cross_floor_server.md: the unknown space counted free dominates).
+would (docs/BENCHMARKS.md, "Cross-floor planning on the companion's own map": the unknown space counted free dominates).
 
 Clearance (issue 7): the hard configuration space keeps ``cspace.radius_m + cspace.margin_m``
 (0.35 + 0.05 m) from the map's obstacles, so a 1 m door (0.5 m half-width) stays open; the
