@@ -158,7 +158,7 @@ class CompanionNode:
             self.inputs = InputRecorder(record_inputs, images=record_images)
         self.inbox: queue.Queue = queue.Queue(maxsize=20000)
         self.pipeline = Pipeline(cfg, cpu_clock=time.thread_time)
-        self.slam = self._build_slam(cfg)
+        self.slam = build_slam(cfg, self.pipeline.altitude)
         self.pipeline.slam = self.slam
         self.map_dir = None if out is None else out / "maps"
         self._map_saves = 0
@@ -196,9 +196,6 @@ class CompanionNode:
         self.rx.start()
         log.info("companion: MAVLink %s (local port %d), Zenoh %s%s", cfg.mavlink.url, self.link.local_port,
                  cfg.zenoh.connect if use_zenoh else "off", ", lockstep" if cfg.lockstep.enabled else "")
-
-    def _build_slam(self, cfg: CompanionConfig):
-        return build_slam(cfg, self.pipeline.altitude)
 
     def save_maps(self, final: bool = False) -> None:
         """Write the SLAM layers into ``--out DIR/maps`` (atomic files; nothing without --out);

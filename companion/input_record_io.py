@@ -113,7 +113,7 @@ class InputRecorder:
         if isinstance(sample, ScanSample):
             a = sample.angles_rad
             prev = self._angles
-            if prev is not None and (a is prev or (a.shape == prev.shape and a.dtype == prev.dtype and np.array_equal(a, prev))):
+            if prev is not None and a.shape == prev.shape and a.dtype == prev.dtype and np.array_equal(a, prev):
                 sample = copy.copy(sample)
                 sample.angles_rad = None
             else:

@@ -268,33 +268,9 @@ def test_the_replay_cli_reports_the_error_and_replay_equals_flight(tmp_path, rec
 
 
 # ------------------------------------------------------------------------------ the app's hooks
-def test_the_companion_records_what_it_pushes_and_closes_with_a_flush_mark(tmp_path):
-    from autopilot_sim.sensors.config import LaserConfig
-    from autopilot_sim.sensors.laser import Laser
-    from autopilot_sim.world.building_file import load_building
-    from autopilot_sim.world.raycast import Raycaster
-    from companion.app import CompanionNode
-    from floorhop.geometry import euler_to_rot
-    from floorhop.msgs import encode_laser_scan
-
-    cfg = CompanionConfig()
-    cfg.mavlink.url = "udpout:127.0.0.1:9"  # nobody there: only the laser path is exercised
-    node = CompanionNode(cfg, use_zenoh=False, record_inputs=tmp_path / "inputs.bin")
-    laser = Laser(LaserConfig(), Raycaster(load_building("lab")), np.random.default_rng(0))
-    R = euler_to_rot(0.0, 0.0, 0.3)
-    for k in range(3):
-        scan = laser.scan(k * 0.025, lambda t: (np.tile([4.0, 3.0, -1.0], (len(t), 1)), np.tile(R, (len(t), 1, 1))))
-        node.deliver(("laser", encode_laser_scan(scan)))
-    node.step(0.0)
-    node.close()
-    got = list(read_inputs(tmp_path / "inputs.bin"))
-    assert [type(g) for g in got] == [SweptScanSample] * 3 + [FlushMark]
-    assert got[2].t_s == pytest.approx(0.05) and got[0].ranges_m.dtype == np.float32
-
-
-def test_a_scan_matched_before_its_attitude_came_is_counted(tmp_path):
-    # no ATTITUDE at all: the scans wait lockstep.grace_s (0 here), then are matched anyway; the
-    # status counts each such flush (under CPU load they change what the estimator sees)
+def _node_and_laser_payloads(tmp_path, **lockstep):
+    """A companion (recording its inputs into tmp_path/inputs.bin, MAVLink to nobody: only the
+    laser path is exercised) and a function making the Zenoh laser payload of a lab scan at t."""
     from autopilot_sim.sensors.config import LaserConfig
     from autopilot_sim.sensors.laser import Laser
     from autopilot_sim.world.building_file import load_building
@@ -305,11 +281,35 @@ def test_a_scan_matched_before_its_attitude_came_is_counted(tmp_path):
 
     cfg = CompanionConfig()
     cfg.mavlink.url = "udpout:127.0.0.1:9"
-    cfg.lockstep.grace_s = 0.0
+    for k, v in lockstep.items():
+        setattr(cfg.lockstep, k, v)
     node = CompanionNode(cfg, use_zenoh=False, record_inputs=tmp_path / "inputs.bin")
     laser = Laser(LaserConfig(), Raycaster(load_building("lab")), np.random.default_rng(0))
     R = euler_to_rot(0.0, 0.0, 0.3)
-    node.deliver(("laser", encode_laser_scan(laser.scan(0.0, lambda t: (np.tile([4.0, 3.0, -1.0], (len(t), 1)), np.tile(R, (len(t), 1, 1)))))))
+
+    def payload(t_s: float):
+        return ("laser", encode_laser_scan(laser.scan(t_s, lambda t: (np.tile([4.0, 3.0, -1.0], (len(t), 1)),
+                                                                         np.tile(R, (len(t), 1, 1))))))
+
+    return node, payload
+
+
+def test_the_companion_records_what_it_pushes_and_closes_with_a_flush_mark(tmp_path):
+    node, payload = _node_and_laser_payloads(tmp_path)
+    for k in range(3):
+        node.deliver(payload(k * 0.025))
+    node.step(0.0)
+    node.close()
+    got = list(read_inputs(tmp_path / "inputs.bin"))
+    assert [type(g) for g in got] == [SweptScanSample] * 3 + [FlushMark]
+    assert got[2].t_s == pytest.approx(0.05) and got[0].ranges_m.dtype == np.float32
+
+
+def test_a_scan_matched_before_its_attitude_came_is_counted(tmp_path):
+    # no ATTITUDE at all: the scans wait lockstep.grace_s (0 here), then are matched anyway; the
+    # status counts each such flush (under CPU load they change what the estimator sees)
+    node, payload = _node_and_laser_payloads(tmp_path, grace_s=0.0)
+    node.deliver(payload(0.0))
     node.step(0.0)  # the scan starts waiting
     assert node.counters["grace_flushes"] == 0 and node.pipeline.pending_scans == 1
     node.step(0.0)  # waited longer than grace_s: matched anyway, counted
