@@ -19,6 +19,7 @@ from companion.estimation.altitude_kf import AltitudeConfig
 from companion.estimation.icp import IcpConfig
 from companion.estimation.laser_odometry import LaserOdometryConfig
 from companion.estimation.pose_ekf import PoseEkfConfig
+from companion.estimation.visual_velocity import VisualVelocityConfig
 from companion.slam.online_slam import SlamConfig
 from companion.slam.passage_map import PassageConfig
 from companion.planning.planning_config import PlanningConfig
@@ -124,6 +125,7 @@ class CompanionConfig(Section):
     icp: IcpConfig = Field(default_factory=IcpConfig, description="point-to-line ICP")
     odometry: LaserOdometryConfig = Field(default_factory=LaserOdometryConfig, description="laser odometry (keyframes, motion prior)")
     altitude: AltitudeConfig = Field(default_factory=AltitudeConfig, description="altitude filter")
+    visual_velocity: VisualVelocityConfig = Field(default_factory=VisualVelocityConfig, description="camera flow with the laser's depth: a velocity for the inertial velocity filter")
     altitude_guard: AltitudeGuardConfig = Field(default_factory=AltitudeGuardConfig, description="lowering the altitude (DO_REPOSITION) when the laser loses the floor")
     ekf: PoseEkfConfig = Field(default_factory=PoseEkfConfig, description="EKF 1 (odometry + SLAM corrections)")
     pipeline: PipelineConfig = Field(default_factory=PipelineConfig, description="rates and scheduling")

@@ -11,7 +11,10 @@ autopilot's clock; simulated seconds in SITL):
 - :class:`BaroSample`: barometric height for the altitude filter's gaps;
 - :class:`ScanSample` / :class:`SweptScanSample`: a laser scan, matched when the attitude
   history covers its sweep (or when :meth:`Pipeline.flush` forces it);
-- :class:`ImageSample`: handed to the SLAM hook (loop closure) when there is one.
+- :class:`ImageSample`: handed to the SLAM hook (loop closure) when there is one, and (in time
+  order, once the attitude covers it) to the visual velocity (``estimation/visual_velocity.py``):
+  the flow between consecutive frames with the depth of the latest scan; the velocity is fused
+  into the laser odometry's inertial velocity filter at the next matched scan.
 
 Time order: attitude and gyro histories are updated as samples arrive (they are looked up); the
 filters (altitude prediction, barometer, scans) consume samples in time order, a scan blocking
@@ -42,15 +45,16 @@ from companion.config import CompanionConfig
 from companion.estimation.altitude_kf import AltitudeKF, FloorEvent
 from companion.estimation.laser_odometry import LaserOdometry, OdometryStep
 from companion.estimation.pose_ekf import PoseEkf, PoseEstimate
+from companion.estimation.visual_velocity import VisualVelocity
 from companion.sources import ImageSample, ImuSample, OdometrySample, ScanSample
 from companion.sources.samples import AttitudeSample, BaroSample, LocalPositionSample, SweptScanSample
 from companion.slam.passage_map import passage_map_of
-from floorhop.geometry import wrap_angle
+from floorhop.geometry import euler_to_rot, wrap_angle
 
 log = logging.getLogger(__name__)
 
 GRAVITY_M_S2 = 9.80665
-MODULES = ("projection", "icp", "altitude", "ekf", "obstacles", "slam")
+MODULES = ("projection", "icp", "altitude", "ekf", "obstacles", "slam", "visual")
 
 
 # ------------------------------------------------------------------------------------------ outputs
@@ -270,6 +274,9 @@ class Pipeline:
         self.ekf = PoseEkf(cfg.ekf)
         self.slam = slam
         self._clock = cpu_clock
+        self.visual = VisualVelocity(cfg.visual_velocity) if cfg.visual_velocity.enabled else None
+        self._last_proj: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, level points, beams) of the last matched scan
+        self._visual_pending = None  # (VelocityMeasurement, gyro yaw at its t1)
         pc = cfg.pipeline
         cap = max(256, int(pc.attitude_history_s * 500))
         self._att = _Series(3, cap)  # roll, pitch, yaw (unwrapped)
@@ -337,6 +344,8 @@ class Pipeline:
             if self.slam is not None:
                 with self._timed("slam"):
                     self._apply(self.slam.on_image(sample))
+            if self.visual is not None:
+                self._queue(sample.t_s, sample)
         elif isinstance(sample, LocalPositionSample):
             self._last_local = sample
         elif isinstance(sample, OdometrySample):
@@ -400,12 +409,18 @@ class Pipeline:
             t, _, s = self._pending[0]
             if isinstance(s, ScanSample) and not force and not self._scan_ready(s):
                 return
+            if (isinstance(s, ImageSample) and not force and self.cfg.pipeline.require_attitude
+                    and self._att.last_t < t):
+                return
             self._pending.pop(0)
             if isinstance(s, ImuSample):
                 with self._timed("altitude"):
                     self._a_up = self._a_up_at(s)
                     self.altitude.predict(t, self._a_up)
                     self._add_f_level(s)
+            elif isinstance(s, ImageSample):
+                with self._timed("visual"):
+                    self._on_image_visual(s)
             elif isinstance(s, BaroSample):
                 self.counts["baro"] += 1
                 if math.isfinite(s.pressure_pa) and s.pressure_pa > 0:
@@ -426,6 +441,40 @@ class Pipeline:
         self._f_level[0] += (cp * f[0] + sp * sr * f[1] + sp * cr * f[2], cr * f[1] - sr * f[2])
         self._f_level[1] += 1
         self._f_level[2] += f[:2]
+
+    def _on_image_visual(self, s: ImageSample) -> None:
+        """The visual velocity of this frame and the previous one (pending for the next scan)."""
+        if not self._att.n:
+            return
+        roll, pitch, yaw = (float(v) for v in self._att.at_time(s.t_s))
+        scan = self._last_proj
+        vc = self.cfg.visual_velocity
+        pts = beams = None
+        if scan is not None and abs(scan[0] - s.t_s) <= vc.scan_age_max_s:
+            pts, beams = scan[1], scan[2]
+        lz = float((euler_to_rot(roll, pitch, 0.0) @ np.asarray(self.cfg.laser.offset_frd_m, float))[2])
+        m = self.visual.process(s.t_s, np.asarray(s.image), roll, pitch, yaw, pts, beams, lz)
+        if m is not None:
+            yaw_g = float(self._yaw_prior(np.array([m.t1_s]))[0])
+            self._visual_pending = (m, yaw_g)
+
+    def _visual_for_scan(self, t_p: float, yaw_scan: float):
+        """The pending visual velocity in the level frame at the scan's heading, with its
+        covariance grown by the lag from the frames' mid-time to the scan; None when none."""
+        if self._visual_pending is None:
+            return None
+        m, yaw1 = self._visual_pending
+        self._visual_pending = None
+        vc = self.cfg.visual_velocity
+        lag = t_p - m.t_mid_s
+        if lag < -vc.max_interval_s or lag > 2.0 * vc.max_interval_s:
+            return None
+        a = yaw1 - yaw_scan  # v_scan = Rz(yaw1 - yaw_scan) v1
+        c, sn = math.cos(a), math.sin(a)
+        R = np.array([[c, -sn], [sn, c]])
+        v = R @ m.velocity_m_s[:2]
+        C = R @ m.covariance[:2, :2] @ R.T + np.eye(2) * (vc.sigma_floor_m_s ** 2 + (vc.lag_accel_m_s2 * lag) ** 2)
+        return v, C
 
     def _a_up_at(self, s: ImuSample) -> float:
         f = np.asarray(s.linear_acceleration_m_s2, dtype=float)
@@ -505,7 +554,10 @@ class Pipeline:
             f_sum, f_n, fb_sum = self._f_level
             f_lvl, f_body = (f_sum / f_n, fb_sum / f_n) if f_n else (None, None)
             self._f_level = [np.zeros(2), 0, np.zeros(2)]
-            step = self.odometry.process(s.t_s, s.ranges_m, dt_beam, roll, pitch, yaw_g, v_odom, proj, f_lvl, f_body)
+            vis = self._visual_for_scan(t_p, float(yaw_g[self.odometry.mid_beam])) if self.visual is not None else None
+            step = self.odometry.process(s.t_s, s.ranges_m, dt_beam, roll, pitch, yaw_g, v_odom, proj, f_lvl, f_body, vis)
+        if self.visual is not None:
+            self._last_proj = (t_p, proj.points_xy_m, proj.beam_index)
         self._t_last_matched = t_p
         self._last_step = step
         self.counts["matched"] += 1
@@ -623,7 +675,9 @@ class Pipeline:
         kf = self.odometry.inertial
         return {"velocity_m_s": kf.x[2:4], "accel_bias_m_s2": kf.x[4:6], "drag_bias_m_s2": kf.x[6:8],
                 "drag_c_1_s": float(kf.x[8]), "drag_significant": bool(kf.drag_significant),
-                "drag_velocity_updates": int(kf.drag_velocity_updates), "observed_directions": int(kf.observed_directions)}
+                "drag_velocity_updates": int(kf.drag_velocity_updates), "observed_directions": int(kf.observed_directions),
+                "visual_velocity_updates": int(kf.velocity_updates), "visual_velocity_rejected": int(kf.velocity_rejected),
+                "visual": dict(self.visual.counts) if self.visual is not None else None}
 
     def status(self, t_s: float) -> dict:
         """Floor, health and per-module CPU time (s) and share of one core over the data so far."""

@@ -18,7 +18,9 @@ the same for the flight's own ``companion/odometry.csv`` when present, and how f
 is from it (0 when nothing was overridden). The pose output is what the app writes into
 ``odometry.csv`` (every ``OdometryOutput``; with lockstep the between-scan ones are not sent).
 
-Not reproducible: visual loop closure when the recording has no images (the default), and a
+Not reproducible: visual loop closure and the visual velocity (``visual_velocity.enabled``, on
+by default) when the recording has no images (the default: record with ``--record-images`` for
+an exact replay, or compare with ``--set visual_velocity.enabled=false`` flights), and a
 threaded loop closure's timing.
 """
 
@@ -178,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     except FloorhopError as e:
         print(f"replay_inputs: error: {e}", file=sys.stderr)
         return 2
+    if not meta.get("images") and cfg.visual_velocity.enabled:
+        print("note: the recording has no images: no visual velocity in this replay (the odometry differs from the flight's)")
     lc = getattr(cfg.slam, "loop_closure", None)
     if lc is not None and cfg.slam.enabled and lc.enabled:
         if lc.worker == "thread":

@@ -36,6 +36,12 @@ along a corridor. So ``d`` walks no faster than the accelerometer's bias instabi
 ``shared_bias_walk`` (``beta``'s own; the laser odometry passes 6e-3) moves ``b`` and ``d`` together (correlated process noise;
 ``shared_bias_sigma`` the same for the initial covariance), so a drag residual explained as a
 change of ``beta`` corrects the prediction's bias too.
+
+Even so the drag knows the speed only as well as ``d`` is known: the simulator's IMU bias walks
+by up to 0.06 m/s^2 in 10 s, 0.25 m/s of speed (BENCHMARKS "Sixth session"). Where a camera
+sees the walls, :meth:`InertialVelocityKF.update_velocity` fuses the velocity of its flow made
+metric by the laser's depth (``visual_velocity.py``): a direct velocity measurement, which makes
+``d`` and ``b`` observable along the corridor too.
 """
 
 from __future__ import annotations
@@ -87,6 +93,8 @@ class InertialVelocityKF:
         self.slips = 0
         self.drag_rejected = 0
         self.drag_velocity_updates = 0  # drag updates that measured the velocity (c significant)
+        self.velocity_updates = 0  # visual velocities fused (update_velocity)
+        self.velocity_rejected = 0
         self.observed_directions = 0  # directions the last match observed (not slips)
 
     def start(self, p_xy, v_xy, v_sigma: float = 0.5) -> None:
@@ -154,6 +162,26 @@ class InertialVelocityKF:
         self.P = 0.5 * (self.P + self.P.T)
         if self.x[8] < 0.0:
             self.x[8] = 0.0  # drag opposes the motion
+        return True
+
+    def update_velocity(self, v_xy, cov_xy: np.ndarray) -> bool:
+        """Fuse a measured horizontal velocity (odometry frame, m/s) with covariance ``cov_xy``
+        (2, 2): the camera's flow with the laser's depth (``visual_velocity.py``); gated at
+        ``gate``. Moves every state, as any direct velocity measurement would."""
+        H = np.zeros((2, 9))
+        H[0, 2] = H[1, 3] = 1.0
+        nu = np.asarray(v_xy, float) - self.x[2:4]
+        S = self.P[2:4, 2:4] + np.asarray(cov_xy, float)
+        if not np.all(np.isfinite(nu)) or float(nu @ np.linalg.solve(S, nu)) > 2.0 * self.gate2:
+            self.velocity_rejected += 1
+            return False
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x += K @ nu
+        self.P -= K @ H @ self.P
+        self.P = 0.5 * (self.P + self.P.T)
+        if self.x[8] < 0.0:
+            self.x[8] = 0.0
+        self.velocity_updates += 1
         return True
 
     def update(self, z_xy, info_xy: np.ndarray) -> int:

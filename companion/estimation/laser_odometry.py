@@ -176,7 +176,7 @@ class LaserOdometry:
 
     def process(self, t0_s: float, ranges_m: np.ndarray, time_increment_s: float, roll_rad, pitch_rad,
                 gyro_yaw_rad, velocity_odom_m_s=(0.0, 0.0), projected: ProjectedScan | None = None,
-                accel_level_m_s2=None, accel_body_m_s2=None) -> OdometryStep:
+                accel_level_m_s2=None, accel_body_m_s2=None, visual_velocity=None) -> OdometryStep:
         """One scan.
 
         ``ranges_m`` (N,) as published; ``roll_rad``/``pitch_rad`` per beam (N,) or scalars;
@@ -191,6 +191,9 @@ class LaserOdometry:
         its prediction, so a velocity made from the odometry's own poses would feed itself.
         ``accel_body_m_s2``: the mean body-frame x/y specific force over the same interval (not
         levelled), fused as drag (:meth:`InertialVelocityKF.update_drag`) with ``drag_aiding``.
+        ``visual_velocity``: ``(v (2,), cov (2, 2))``, a measured horizontal velocity (m/s) in the
+        level frame at this scan's heading (x fwd, y right), fused by
+        :meth:`InertialVelocityKF.update_velocity` (the camera's flow with the laser's depth).
         """
         cfg = self.cfg
         n = self.head.beams
@@ -217,6 +220,10 @@ class LaserOdometry:
                 fb = np.asarray(accel_body_m_s2, dtype=float)[:2]
                 if np.all(np.isfinite(fb)):
                     kf.update_drag(fb, float(self.pose[2] + dpsi), cfg.drag_sigma_m_s2)
+            if visual_velocity is not None:
+                R = _rot2(float(self.pose[2] + dpsi))
+                v_l, C_l = visual_velocity
+                kf.update_velocity(R @ np.asarray(v_l, float)[:2], R @ np.asarray(C_l, float)[:2, :2] @ R.T)
             v_odom = kf.velocity
             delta = np.array([c * d_odom[0] + s * d_odom[1], -s * d_odom[0] + c * d_odom[1], dpsi])
         else:
