@@ -160,7 +160,7 @@ class VisualVelocity:
         self.R_body_cam = euler_to_rot(0.0, math.radians(cfg.pitch_deg), 0.0) @ R_BODY_OPTICAL
         self.c_body = np.asarray(cfg.offset_frd_m, dtype=float)
         self._prev: tuple | None = None  # (t, image, R_wb, corners (K, 2) px, P_cam (K, 3) or None)
-        self.counts = {"frames": 0, "measurements": 0, "few_tracks": 0, "few_depths": 0, "no_scan": 0, "gaps": 0, "wrong_size": 0}
+        self.counts = {"frames": 0, "measurements": 0, "few_tracks": 0, "few_depths": 0, "no_scan": 0, "gaps": 0, "out_of_order": 0, "wrong_size": 0}
 
     def reset(self) -> None:
         self._prev = None
@@ -189,7 +189,9 @@ class VisualVelocity:
         out = None
         prev = self._prev
         if prev is not None:
-            if not 0.0 < t_s - prev[0] <= cfg.max_interval_s:
+            if t_s <= prev[0]:
+                self.counts["out_of_order"] += 1
+            elif t_s - prev[0] > cfg.max_interval_s:
                 self.counts["gaps"] += 1
             elif prev[4] is not None:
                 out = self._measure(prev, t_s, img, R_wb)

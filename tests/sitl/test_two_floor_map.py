@@ -66,3 +66,20 @@ def test_each_floors_map_lies_on_the_true_walls(flight):
     for k, mp in m["stats"]["maps"].items():
         assert mp["cells"] > 500, (k, mp)  # a real map, not a few cells
         assert mp["wall_error_mean_m"] <= WALL_ERROR_M, (k, mp)
+
+
+def test_the_camera_measured_the_velocity_throughout(flight):
+    # the visual velocity (companion/estimation/visual_velocity.py) end to end: frames rendered by
+    # the simulator, over Zenoh, tracked with the depth of the laser's scans and fused into the
+    # inertial velocity filter; a broken measurement (wrong frame, sign, scale) fails its gate
+    p = flight[0]
+    status = Path(p.args[p.args.index("--out") + 1]) / "companion" / "status.jsonl"
+    last = json.loads(status.read_text().splitlines()[-1])
+    inertial = last["health"]["inertial"]
+    vis = inertial["visual"]
+    print(f"\nvisual velocity: {vis}, fused {inertial['visual_velocity_updates']}, rejected {inertial['visual_velocity_rejected']}, "
+          f"CPU {100 * last['modules']['visual']['share']:.1f} % of a core")
+    assert vis["frames"] > 1000 and vis["wrong_size"] == 0
+    assert vis["measurements"] >= 0.6 * vis["frames"]
+    assert inertial["visual_velocity_updates"] >= 0.95 * vis["measurements"] - 5  # the gate kept nearly all
+    assert last["modules"]["visual"]["cpu_s"] > 0
