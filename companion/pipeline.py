@@ -459,8 +459,9 @@ class Pipeline:
             self._visual_pending = (m, yaw_g)
 
     def _visual_for_scan(self, t_p: float, yaw_scan: float):
-        """The pending visual velocity in the level frame at the scan's heading, with its
-        covariance grown by the lag from the frames' mid-time to the scan; None when none."""
+        """The pending visual velocity in the level frame at the scan's heading, its covariance
+        (grown by ``lag_accel_m_s2`` over the lag from the frames' mid-time to the scan: what the
+        delayed fusion's accelerometer prediction may miss) and its time; None when none."""
         if self._visual_pending is None:
             return None
         m, yaw1 = self._visual_pending
@@ -474,7 +475,7 @@ class Pipeline:
         R = np.array([[c, -sn], [sn, c]])
         v = R @ m.velocity_m_s[:2]
         C = R @ m.covariance[:2, :2] @ R.T + np.eye(2) * (vc.sigma_floor_m_s ** 2 + (vc.lag_accel_m_s2 * lag) ** 2)
-        return v, C
+        return v, C, m.t_mid_s
 
     def _a_up_at(self, s: ImuSample) -> float:
         f = np.asarray(s.linear_acceleration_m_s2, dtype=float)

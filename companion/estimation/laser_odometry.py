@@ -36,6 +36,7 @@ y right) in the level frame, so a yaw is a standard 2-D rotation. Times are simu
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from dataclasses import dataclass
@@ -146,6 +147,7 @@ class LaserOdometry:
         self.gyro_bias = 0.0
         self.gyro_bias_var = 0.01 ** 2
         self._t_prev: float | None = None
+        self._v_hist: list[tuple[float, np.ndarray]] = []  # (pose time, inertial velocity after the scan), last second
         self._yaw_prev = 0.0
         self._bias_anchor: tuple[float, float, float] | None = None
         c = self.cfg
@@ -164,6 +166,7 @@ class LaserOdometry:
         self._t_prev = None
         self._bias_anchor = None
         self.inertial.started = False
+        self._v_hist = []
 
     def pose_time(self, t0_s: float, time_increment_s: float) -> float:
         """The pose time of a scan starting at ``t0_s``: the middle of its horizontal sweep."""
@@ -191,9 +194,11 @@ class LaserOdometry:
         its prediction, so a velocity made from the odometry's own poses would feed itself.
         ``accel_body_m_s2``: the mean body-frame x/y specific force over the same interval (not
         levelled), fused as drag (:meth:`InertialVelocityKF.update_drag`) with ``drag_aiding``.
-        ``visual_velocity``: ``(v (2,), cov (2, 2))``, a measured horizontal velocity (m/s) in the
-        level frame at this scan's heading (x fwd, y right), fused by
-        :meth:`InertialVelocityKF.update_velocity` (the camera's flow with the laser's depth).
+        ``visual_velocity``: ``(v (2,), cov (2, 2), t_s)``, a horizontal velocity (m/s) measured
+        at ``t_s`` (up to about a second before this scan), in the level frame at this scan's
+        heading (x fwd, y right), fused by :meth:`InertialVelocityKF.update_velocity` (the
+        camera's flow with the laser's depth) as a delayed measurement: its innovation is taken
+        against the filter's velocity at ``t_s``.
         """
         cfg = self.cfg
         n = self.head.beams
@@ -222,8 +227,11 @@ class LaserOdometry:
                     kf.update_drag(fb, float(self.pose[2] + dpsi), cfg.drag_sigma_m_s2)
             if visual_velocity is not None:
                 R = _rot2(float(self.pose[2] + dpsi))
-                v_l, C_l = visual_velocity
-                kf.update_velocity(R @ np.asarray(v_l, float)[:2], R @ np.asarray(C_l, float)[:2, :2] @ R.T)
+                v_l, C_l, t_meas = visual_velocity
+                # a delayed measurement (the mean over two frames, t_meas before this scan): its
+                # innovation is against the filter's velocity then, applied to the state now
+                z = R @ np.asarray(v_l, float)[:2] + (kf.x[2:4] - self._velocity_at(t_meas, t_p, kf.x[2:4]))
+                kf.update_velocity(z, R @ np.asarray(C_l, float)[:2, :2] @ R.T)
             v_odom = kf.velocity
             delta = np.array([c * d_odom[0] + s * d_odom[1], -s * d_odom[0] + c * d_odom[1], dpsi])
         else:
@@ -284,9 +292,26 @@ class LaserOdometry:
             match_cov = np.zeros((3, 3))
         self._update_gyro_bias(t_p, yaw_p, ok)
         self._t_prev, self._yaw_prev = t_p, yaw_p
+        if inertial:
+            self._v_hist.append((t_p, kf.x[2:4].copy()))
+            while self._v_hist and self._v_hist[0][0] < t_p - 1.0:
+                self._v_hist.pop(0)
         return OdometryStep(t_p, self.pose.copy(), self.covariance.copy(), match_cov, drift, ok, overlap, switched,
                             self.keyframes, pts, proj, result, self.gyro_bias, kf.velocity if inertial else None,
                             kf.P[2:4, 2:4].copy() if inertial else None)
+
+    def _velocity_at(self, t: float, t_now: float, v_now: np.ndarray) -> np.ndarray:
+        """The inertial filter's velocity at ``t`` (linear between the scans' posteriors of the last
+        second and the current prediction at ``t_now``; clamped at the ends)."""
+        ts = [h[0] for h in self._v_hist] + [t_now]
+        vs = [h[1] for h in self._v_hist] + [v_now]
+        if t <= ts[0]:
+            return vs[0]
+        i = bisect.bisect_left(ts, t)
+        if i >= len(ts):
+            return vs[-1]
+        w = (t - ts[i - 1]) / max(ts[i] - ts[i - 1], 1e-9)
+        return (1.0 - w) * vs[i - 1] + w * vs[i]
 
     @staticmethod
     def _observed_information(info: np.ndarray, psi_kf: float) -> np.ndarray:

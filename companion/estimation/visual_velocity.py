@@ -7,7 +7,8 @@ the simulator's IMU: up to 0.9 m of drift over one corridor, BENCHMARKS "Sixth s
 camera sees the textured side walls move past; the laser has just measured how far away those
 walls are. Together they give the velocity along the corridor, independent of the accelerometer.
 
-Per pair of consecutive frames (``t0``, ``t1``; at most ``max_interval_s`` apart):
+Per pair of consecutive frames used (every ``frame_stride``-th; ``t0``, ``t1`` at most
+``max_interval_s`` apart):
 
 1. the frames are blurred (``blur_sigma_px``: the simulator's point-sampled textures alias);
    corners of frame 0 (Shi-Tomasi, ``cv2.goodFeaturesToTrack``) are tracked into frame 1 with
@@ -69,7 +70,8 @@ class VisualVelocityConfig(Section):
     lk_window_px: int = param(15, "Lucas-Kanade window", "px", ge=5, le=61)
     lk_levels: int = param(3, "Lucas-Kanade pyramid levels above the image", "", ge=0, le=6)
     fb_max_px: float = param(0.5, "forward-backward track error beyond which a track is dropped", "px", gt=0.0)
-    max_interval_s: float = param(0.25, "frames further apart are not paired", "s", gt=0.0)
+    frame_stride: int = param(2, "use every n-th frame (10 Hz camera, 2: a velocity every 0.2 s at half the CPU, as accurate: BENCHMARKS \"Sixth session\")", "", ge=1, le=10)
+    max_interval_s: float = param(0.35, "frames further apart are not paired", "s", gt=0.0)
     wall_band_m: float = param(0.5, "a corner's point must lie this close to the laser's plane (vertical walls)", "m", gt=0.0)
     max_gap_m: float = param(0.05, "neighbouring beams this close (plus gap_per_m times the range) are one surface", "m", gt=0.0)
     gap_per_m: float = param(0.02, "the surface gap's growth with range", "", ge=0.0)
@@ -80,7 +82,7 @@ class VisualVelocityConfig(Section):
     scan_age_max_s: float = param(0.1, "the scan giving the depth must be this close to frame 0", "s", gt=0.0)
     blur_sigma_px: float = param(1.0, "Gaussian blur before tracking: the rendered (point-sampled) wall textures alias, which biased the flow by -2 % unblurred, -0.6 % at 1 px", "px", ge=0.0, le=5.0)
     sigma_floor_m_s: float = param(0.01, "least velocity std per axis fused (the flow's residual bias, about 0.5 cm/s at 1 m/s)", "m/s", gt=0.0)
-    lag_accel_m_s2: float = param(0.5, "acceleration assumed between the frames' mid-time and the scan that fuses the velocity (its std grows with that lag)", "m/s^2", ge=0.0)
+    lag_accel_m_s2: float = param(0.1, "the velocity is fused at the next scan as a delayed measurement (against the filter's velocity at the frames' mid-time): its std grows by this times the lag, for what the accelerometer's prediction over the lag misses", "m/s^2", ge=0.0)
 
 
 @dataclass
@@ -160,10 +162,12 @@ class VisualVelocity:
         self.R_body_cam = euler_to_rot(0.0, math.radians(cfg.pitch_deg), 0.0) @ R_BODY_OPTICAL
         self.c_body = np.asarray(cfg.offset_frd_m, dtype=float)
         self._prev: tuple | None = None  # (t, image, R_wb, corners (K, 2) px, P_cam (K, 3) or None)
+        self._n_seen = 0
         self.counts = {"frames": 0, "measurements": 0, "few_tracks": 0, "few_depths": 0, "no_scan": 0, "gaps": 0, "out_of_order": 0, "wrong_size": 0}
 
     def reset(self) -> None:
         self._prev = None
+        self._n_seen = 0
 
     # ---------------------------------------------------------------------------- one frame
     def process(self, t_s: float, image: np.ndarray, roll: float, pitch: float, yaw: float,
@@ -175,6 +179,9 @@ class VisualVelocity:
         (M,); None: no scan). Returns the velocity over the interval from the previous frame, or None."""
         cfg = self.cfg
         self.counts["frames"] += 1
+        self._n_seen += 1
+        if (self._n_seen - 1) % cfg.frame_stride:
+            return None
         img = np.ascontiguousarray(image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
         if img.shape != (cfg.height_px, cfg.width_px):
             if not self.counts["wrong_size"]:

@@ -106,7 +106,7 @@ def straight(v_m_s):
 
 def test_speed_along_a_corridor_from_the_simulators_frames(corridor):
     rig = Rig(corridor, straight(1.0))
-    vv = VisualVelocity(VisualVelocityConfig())
+    vv = VisualVelocity(VisualVelocityConfig(frame_stride=1))
     res = fly(rig, vv, np.arange(0.0, 2.05, 0.1))
     assert len(res) == 20
     err = np.array([m.velocity_m_s - vt for m, vt in res])
@@ -118,6 +118,17 @@ def test_speed_along_a_corridor_from_the_simulators_frames(corridor):
     assert all(m.inliers >= 20 for m, _ in res)
 
 
+def test_every_second_frame_by_default(corridor):
+    # frame_stride 2: pairs 0.2 s apart from a 10 Hz camera, as accurate
+    rig = Rig(corridor, straight(1.0))
+    vv = VisualVelocity(VisualVelocityConfig())
+    res = fly(rig, vv, np.arange(0.0, 2.05, 0.1))
+    assert len(res) == 10 and vv.counts["frames"] == 21
+    assert all(m.t1_s - m.t0_s == pytest.approx(0.2) for m, _ in res)
+    err = np.array([m.velocity_m_s - vt for m, vt in res])
+    assert np.all(np.abs(err[:, 0]) < 0.05) and abs(err[:, 0].mean()) < 0.015
+
+
 def test_turning_while_moving(corridor):
     # yawing at 0.5 rad/s while flying 0.6 m/s forward: the rotation comes from the attitude, the
     # translation from the flow; a constant yaw offset of the attitude changes nothing
@@ -126,7 +137,7 @@ def test_turning_while_moving(corridor):
         return np.array([1.45, 10.0 + 0.6 * t, -1.3]), euler_to_rot(0.0, 0.0, yaw)
     for off in (0.0, 1.0):
         rig = Rig(corridor, pose)
-        res = fly(rig, VisualVelocity(VisualVelocityConfig()), np.arange(0.0, 1.05, 0.1), yaw_offset=off)
+        res = fly(rig, VisualVelocity(VisualVelocityConfig(frame_stride=1)), np.arange(0.0, 1.05, 0.1), yaw_offset=off)
         assert len(res) == 10
         err = np.array([m.velocity_m_s[:2] - vt[:2] for m, vt in res])
         assert np.sqrt(np.mean(np.sum(err ** 2, axis=1))) < 0.04
@@ -136,14 +147,14 @@ def test_wrong_depth_gives_wrong_speed(corridor):
     # depth from a scan moved 0.5 m sideways (walls closer on one side, farther on the other):
     # the measurement is no longer the true speed (the test above would fail with a broken depth)
     rig = Rig(corridor, straight(1.0))
-    res = fly(rig, VisualVelocity(VisualVelocityConfig()), np.arange(0.0, 1.05, 0.1), shift_scan_m=0.5)
+    res = fly(rig, VisualVelocity(VisualVelocityConfig(frame_stride=1)), np.arange(0.0, 1.05, 0.1), shift_scan_m=0.5)
     err = np.array([m.velocity_m_s - vt for m, vt in res])
     assert np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1))) > 0.05
 
 
 def test_no_measurement_without_depth_or_across_a_gap(corridor):
     rig = Rig(corridor, straight(1.0))
-    vv = VisualVelocity(VisualVelocityConfig())
+    vv = VisualVelocity(VisualVelocityConfig(frame_stride=1))
     img, roll, pitch, yaw, ps = rig.frame(0.0)
     assert vv.process(0.0, img, roll, pitch, yaw, None, None) is None
     img, roll, pitch, yaw, ps = rig.frame(0.1)

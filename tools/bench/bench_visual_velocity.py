@@ -7,7 +7,9 @@ velocity over the same interval; baseline in the same run: the same measurement 
 corners, two-way Lucas-Kanade, depths, fit), beside OpenCV's dense Farneback flow on the same
 frames (the usual dense alternative, flow only).
 
-    python -m tools.bench.bench_visual_velocity [--seconds 6]
+    python -m tools.bench.bench_visual_velocity [--seconds 6] [--stride N]
+
+CPU per frame counts every camera frame (the skipped ones of ``frame_stride`` cost nothing).
 """
 
 from __future__ import annotations
@@ -85,15 +87,17 @@ def run(fr, pose, cfg):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--stride", type=int, default=None, help="frame_stride (default: the configuration's)")
     args = ap.parse_args(argv)
     caster = Raycaster(load_building("two_floor_loops"))
     all_cpu, all_far = [], []
-    print("| trajectory | pairs | along-track error mean / RMS (cm/s) | lateral RMS (cm/s) | unblurred (baseline): along mean / RMS | CPU per frame median / p90 (ms) |")
+    print("| trajectory | pairs | along-track error mean / RMS (cm/s) | lateral RMS (cm/s) | unblurred (baseline): along mean / RMS | CPU per camera frame mean / p90 (ms) |")
     print("|---|---|---|---|---|---|")
     for name, pose in trajectories().items():
         fr = frames(caster, pose, args.seconds)
-        e, cpu, counts = run(fr, pose, VisualVelocityConfig())
-        e0, _, _ = run(fr, pose, VisualVelocityConfig(blur_sigma_px=0.0))
+        base = VisualVelocityConfig() if args.stride is None else VisualVelocityConfig(frame_stride=args.stride)
+        e, cpu, counts = run(fr, pose, base)
+        e0, _, _ = run(fr, pose, base.model_copy(update={"blur_sigma_px": 0.0}))
         all_cpu += cpu
         for (_, a, *_), (_, b, *_) in zip(fr[:-1], fr[1:]):
             c0 = time.thread_time()
@@ -102,9 +106,9 @@ def main(argv=None) -> int:
         cpu_ms = np.array(cpu) * 1e3
         print(f"| {name} | {len(e)} | {100 * e[:, 0].mean():+.2f} / {100 * math.sqrt(np.mean(e[:, 0] ** 2)):.2f} | "
               f"{100 * math.sqrt(np.mean(e[:, 1] ** 2)):.2f} | {100 * e0[:, 0].mean():+.2f} / {100 * math.sqrt(np.mean(e0[:, 0] ** 2)):.2f} | "
-              f"{np.median(cpu_ms):.2f} / {np.percentile(cpu_ms, 90):.2f} |")
-    print(f"\nCPU per frame, all: median {1e3 * statistics.median(all_cpu):.2f} ms; "
-          f"baseline Farneback dense flow alone: median {1e3 * statistics.median(all_far):.2f} ms")
+              f"{np.mean(cpu_ms):.2f} / {np.percentile(cpu_ms, 90):.2f} |")
+    print(f"\nCPU per camera frame, all: mean {1e3 * statistics.mean(all_cpu):.2f} ms (at 10 Hz: {statistics.mean(all_cpu) * 10 * 100:.1f} % of a core); "
+          f"baseline Farneback dense flow alone: mean {1e3 * statistics.mean(all_far):.2f} ms")
     return 0
 
 
