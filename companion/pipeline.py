@@ -233,6 +233,13 @@ def json_ready(o):
     return o
 
 
+def _median_or_nan(x: np.ndarray) -> float:
+    """Median of the finite values (mirror-beam distances), NaN when there are fewer than 3."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if len(x) >= 3 else math.nan
+
+
 def baro_height_m(pressure_pa: float) -> float:
     """ISA pressure altitude (m) of a static pressure (Pa); only differences matter here."""
     return 44330.77 * (1.0 - (pressure_pa / 101325.0) ** 0.190263)
@@ -275,7 +282,7 @@ class Pipeline:
         self.slam = slam
         self._clock = cpu_clock
         self.visual = VisualVelocity(cfg.visual_velocity) if cfg.visual_velocity.enabled else None
-        self._last_proj: tuple[float, np.ndarray, np.ndarray] | None = None  # (t, level points, beams) of the last matched scan
+        self._last_proj: tuple | None = None  # (t, level points, beams, floor below, ceiling above) of the last matched scan
         self._visual_pending = None  # (VelocityMeasurement, gyro yaw at its t1)
         pc = cfg.pipeline
         cap = max(256, int(pc.attitude_history_s * 500))
@@ -450,10 +457,11 @@ class Pipeline:
         scan = self._last_proj
         vc = self.cfg.visual_velocity
         pts = beams = None
+        down = up = math.nan
         if scan is not None and abs(scan[0] - s.t_s) <= vc.scan_age_max_s:
-            pts, beams = scan[1], scan[2]
+            pts, beams, down, up = scan[1], scan[2], scan[3], scan[4]
         lz = float((euler_to_rot(roll, pitch, 0.0) @ np.asarray(self.cfg.laser.offset_frd_m, float))[2])
-        m = self.visual.process(s.t_s, np.asarray(s.image), roll, pitch, yaw, pts, beams, lz)
+        m = self.visual.process(s.t_s, np.asarray(s.image), roll, pitch, yaw, pts, beams, lz, down, up)
         if m is not None:
             yaw_g = float(self._yaw_prior(np.array([m.t1_s]))[0])
             self._visual_pending = (m, yaw_g)
@@ -558,7 +566,7 @@ class Pipeline:
             vis = self._visual_for_scan(t_p, float(yaw_g[self.odometry.mid_beam])) if self.visual is not None else None
             step = self.odometry.process(s.t_s, s.ranges_m, dt_beam, roll, pitch, yaw_g, v_odom, proj, f_lvl, f_body, vis)
         if self.visual is not None:
-            self._last_proj = (t_p, proj.points_xy_m, proj.beam_index)
+            self._last_proj = (t_p, proj.points_xy_m, proj.beam_index, _median_or_nan(proj.down_m), _median_or_nan(proj.up_m))
         self._t_last_matched = t_p
         self._last_step = step
         self.counts["matched"] += 1

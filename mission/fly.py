@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", default="1", help="simulated seconds per wall second, or 'max' (default 1: MAVSDK is wall-clock based)")
     p.add_argument("--port-offset", type=int, default=None, help="offset of every MAVLink/Zenoh port (default: derived from the process id)")
     p.add_argument("--mocap", action="store_true", help="fly on motion capture, without the companion")
-    p.add_argument("--no-camera", action="store_true", help="do not render the camera (faster; no visual loop closure)")
+    p.add_argument("--no-camera", action="store_true", help="do not render the camera (faster; no visual loop closure, no visual velocity)")
     p.add_argument("--record-inputs", action="store_true",
                    help="the companion records its input stream into OUT/companion/inputs.bin (python -m tools.replay_inputs OUT)")
     p.add_argument("--timeout", type=float, default=None, help="wall seconds before the flight is abandoned (default: from the scenario)")

@@ -16,8 +16,12 @@ Per pair of consecutive frames used (every ``frame_stride``-th; ``t0``, ``t1`` a
    ``fb_max_px`` from its start is dropped;
 2. each corner's depth: its ray (level frame, from the camera centre) is intersected, in plan
    view, with the scan's wall segments (consecutive beams closer than ``max_gap_m`` plus
-   ``gap_per_m`` times the range: one surface); the walls are taken as vertical, so only points
-   within ``wall_band_m`` of the laser's plane are kept (the same wall the laser saw);
+   ``gap_per_m`` times the range: one surface), the walls taken as vertical; and with the floor
+   and the ceiling, level planes at the distances the mirror beams measure (as an optical-flow
+   sensor over a range finder does). The nearer of the two is the point: a wall point between
+   floor and ceiling, or a floor (ceiling) point short of the wall seen behind it. Without the
+   mirrors' distances only wall points within ``wall_band_m`` of the laser's plane are kept.
+   Plain corridor walls have few corners near the laser's plane; the floor tiles many;
 3. with the rotation between the frames from the autopilot's attitude, the translation is the
    least-squares fit of the reprojection (Gauss-Newton, Huber weights at ``huber_px``, then the
    tracks beyond ``outlier_px`` dropped and the fit repeated);
@@ -72,7 +76,8 @@ class VisualVelocityConfig(Section):
     fb_max_px: float = param(0.5, "forward-backward track error beyond which a track is dropped", "px", gt=0.0)
     frame_stride: int = param(2, "use every n-th frame (10 Hz camera, 2: a velocity every 0.2 s at half the CPU, as accurate: BENCHMARKS \"Sixth session\")", "", ge=1, le=10)
     max_interval_s: float = param(0.35, "frames further apart are not paired", "s", gt=0.0)
-    wall_band_m: float = param(0.5, "a corner's point must lie this close to the laser's plane (vertical walls)", "m", gt=0.0)
+    wall_band_m: float = param(0.5, "without the mirror beams' floor and ceiling distances, a corner's wall point must lie this close to the laser's plane", "m", gt=0.0)
+    plane_margin_m: float = param(0.1, "wall points this close to the floor or ceiling, and floor/ceiling points this close to the wall, are not used (the corner where they meet)", "m", ge=0.0)
     max_gap_m: float = param(0.05, "neighbouring beams this close (plus gap_per_m times the range) are one surface", "m", gt=0.0)
     gap_per_m: float = param(0.02, "the surface gap's growth with range", "", ge=0.0)
     max_depth_m: float = param(12.0, "corners farther than this are not used (little parallax)", "m", gt=0.0)
@@ -172,11 +177,14 @@ class VisualVelocity:
     # ---------------------------------------------------------------------------- one frame
     def process(self, t_s: float, image: np.ndarray, roll: float, pitch: float, yaw: float,
                 scan_level_xy: np.ndarray | None, scan_beams: np.ndarray | None,
-                laser_z_level_m: float = 0.0) -> VelocityMeasurement | None:
+                laser_z_level_m: float = 0.0, floor_below_m: float = math.nan,
+                ceiling_above_m: float = math.nan) -> VelocityMeasurement | None:
         """Frame at ``t_s`` (uint8 (H, W)) with the attitude at that time (rad; any constant yaw
         offset) and the scan nearest in time (level-frame end points (M, 2) about
         the body origin, the laser's plane ``laser_z_level_m`` below the body origin, beam indices
-        (M,); None: no scan). Returns the velocity over the interval from the previous frame, or None."""
+        (M,); None: no scan), and the floor's and the ceiling's distances below and above the
+        laser's plane (the mirror beams; NaN unknown). Returns the velocity over the interval from
+        the previous frame, or None."""
         cfg = self.cfg
         self.counts["frames"] += 1
         self._n_seen += 1
@@ -208,13 +216,14 @@ class VisualVelocity:
         if scan_level_xy is None or scan_beams is None:
             self.counts["no_scan"] += 1
         else:
-            corners, P = self._depths(corners, roll, pitch, scan_level_xy, scan_beams, laser_z_level_m)
+            corners, P = self._depths(corners, roll, pitch, scan_level_xy, scan_beams, laser_z_level_m,
+                                      floor_below_m, ceiling_above_m)
         self._prev = (t_s, img, R_wb, corners, P)
         return out
 
-    def _depths(self, corners, roll, pitch, pts, beams, laser_z):
-        """Keep the corners whose ray meets a scanned wall near the laser's plane; their points in
-        the camera frame."""
+    def _depths(self, corners, roll, pitch, pts, beams, laser_z, floor_below=math.nan, ceiling_above=math.nan):
+        """Keep the corners whose ray meets a scanned wall, or the floor or ceiling short of it
+        (module docstring, step 2); their points in the camera frame."""
         cfg = self.cfg
         xn = np.column_stack([(corners[:, 0] - self.cx) / self.f, (corners[:, 1] - self.cy) / self.f, np.ones(len(corners))])
         R_lb = level_rotation(roll, pitch)
@@ -227,9 +236,23 @@ class VisualVelocity:
         if good.any():
             s[good] = ray_scan_depth(c_l[:2], d_l[good, :2] / h[good, None], np.asarray(pts, float),
                                      np.asarray(beams), cfg.max_gap_m, cfg.gap_per_m)
-        lam = s / np.where(good, h, 1.0)  # z-depth along the optical axis
+        lam = s / np.where(good, h, 1.0)  # z-depth along the optical axis, to the wall
         z = c_l[2] + lam * d_l[:, 2]
-        keep = np.isfinite(lam) & (lam > 0.2) & (s <= cfg.max_depth_m) & (np.abs(z - laser_z) <= cfg.wall_band_m)
+        wall = np.isfinite(lam) & (s <= cfg.max_depth_m)
+        planes = math.isfinite(floor_below) and math.isfinite(ceiling_above) and floor_below > 0.2 and ceiling_above > 0.2
+        if not planes:
+            keep = wall & (lam > 0.2) & (np.abs(z - laser_z) <= cfg.wall_band_m)
+        else:
+            z_floor, z_ceil = laser_z + floor_below, laser_z - ceiling_above  # level frame, z down
+            margin = cfg.plane_margin_m
+            on_wall = wall & (z < z_floor - margin) & (z > z_ceil + margin)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam_p = np.where(d_l[:, 2] > 0, (z_floor - c_l[2]) / d_l[:, 2], (z_ceil - c_l[2]) / d_l[:, 2])
+            # a floor/ceiling point short of the wall behind it (a wall must be seen: not through a door)
+            on_plane = wall & (z >= z_floor - margin) | wall & (z <= z_ceil + margin)
+            on_plane &= np.isfinite(lam_p) & (lam_p > 0) & (lam_p * h <= s - margin) & (lam_p * h <= cfg.max_depth_m)
+            lam = np.where(on_plane, lam_p, lam)
+            keep = (on_wall | on_plane) & (lam > 0.2)
         if keep.sum() < cfg.min_tracks:
             self.counts["few_depths"] += 1
             return corners, None

@@ -3,7 +3,8 @@
 Processes, as a user would start them (each its own OS process, stopped with SIGINT):
 
 - ``python -m floorhop sim --world W --lockstep --speed 1 --port-offset N --zenoh tcp/127.0.0.1:(7447+N)
-  --out DIR/sim`` (camera off unless asked for: only SLAM's loop closure reads it);
+  --out DIR/sim`` (camera off unless asked for: it feeds loop closure and the visual velocity, so
+  these flights test the laser and inertial estimate alone);
 - ``python -m floorhop companion --mavlink udpout:127.0.0.1:(14580+N) --zenoh ... --lockstep --out DIR/companion``
   (not started for a ``mocap`` baseline, where the simulator feeds truth + sub-mm noise instead);
 - MAVSDK 4.x in this process as the ground station on ``udpin://127.0.0.1:(14540+N)``: parameters

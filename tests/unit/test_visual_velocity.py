@@ -18,6 +18,7 @@ from autopilot_sim.world.raycast import Raycaster
 from autopilot_sim.world.textures import texture_intensity
 from companion.estimation.inertial_velocity import InertialVelocityKF
 from companion.estimation.scan_projection import ScanProjector
+from companion.pipeline import _median_or_nan
 from companion.estimation.visual_velocity import VisualVelocity, VisualVelocityConfig, ray_scan_depth
 from floorhop.geometry import euler_to_rot, rot_to_euler
 
@@ -82,12 +83,13 @@ class Rig:
         return img, roll, pitch, yaw, ps
 
 
-def fly(rig, vv, times, yaw_offset=0.0, shift_scan_m=0.0):
+def fly(rig, vv, times, yaw_offset=0.0, shift_scan_m=0.0, mirrors=True):
     out = []
     for t in times:
         img, roll, pitch, yaw, ps = rig.frame(t)
+        planes = (_median_or_nan(ps.down_m), _median_or_nan(ps.up_m)) if mirrors else (math.nan, math.nan)
         pts = ps.points_xy_m + np.array([0.0, shift_scan_m])
-        m = vv.process(t, img, roll, pitch, yaw + yaw_offset, pts, ps.beam_index, 0.0)
+        m = vv.process(t, img, roll, pitch, yaw + yaw_offset, pts, ps.beam_index, 0.0, *planes)
         if m is not None:
             p0, R0 = rig.pose(m.t0_s)
             p1, R1 = rig.pose(m.t1_s)
@@ -190,3 +192,20 @@ def test_filter_follows_a_bias_step_with_the_visual_velocity():
     without, with_visual = run(False), run(True)
     assert with_visual < 0.05
     assert without > 3 * with_visual
+
+
+def test_plain_walls_measured_on_the_floor_tiles(corridor):
+    # floor 1's north ring corridor (x = 62.6): the walls are plain near the laser's plane, the
+    # corners are on the floor tiles and the posters; with the mirror beams' floor and ceiling
+    # distances they get depth, without them (wall band only) almost none do (a flight drifted
+    # 0.8 m here and hit the wall before the floor was used)
+    def pose(t):
+        return np.array([62.65, 5.0 + 1.0 * t, -4.9]), euler_to_rot(0.0, -0.02, math.pi / 2)
+    times = np.arange(0.0, 1.05, 0.1)
+    res = fly(Rig(corridor, pose), VisualVelocity(VisualVelocityConfig(frame_stride=1)), times)
+    assert len(res) == 10
+    err = np.array([m.velocity_m_s - vt for m, vt in res])
+    assert np.sqrt(np.mean(err[:, 0] ** 2)) < 0.03 and abs(err[:, 0].mean()) < 0.015
+    vv = VisualVelocity(VisualVelocityConfig(frame_stride=1))
+    assert len(fly(Rig(corridor, pose), vv, times, mirrors=False)) <= 2
+    assert vv.counts["few_depths"] >= 9

@@ -30,6 +30,7 @@ from autopilot_sim.world.raycast import Raycaster
 from autopilot_sim.world.textures import texture_intensity
 from companion.estimation.scan_projection import ScanProjector
 from companion.estimation.visual_velocity import VisualVelocity, VisualVelocityConfig
+from companion.pipeline import _median_or_nan
 from floorhop.geometry import euler_to_rot, rot_to_euler
 
 
@@ -68,12 +69,19 @@ def frames(caster, pose, seconds):
     return out
 
 
+def planes(ps, use=True):
+    """The floor's and ceiling's distances from the mirror beams (as the pipeline passes them)."""
+    if not use:
+        return math.nan, math.nan
+    return _median_or_nan(ps.down_m), _median_or_nan(ps.up_m)
+
+
 def run(fr, pose, cfg):
     vv = VisualVelocity(cfg)
     err, cpu = [], []
     for t, img, roll, pitch, yaw, ps in fr:
         c0 = time.thread_time()
-        m = vv.process(t, img, roll, pitch, yaw, ps.points_xy_m, ps.beam_index, 0.0)
+        m = vv.process(t, img, roll, pitch, yaw, ps.points_xy_m, ps.beam_index, 0.0, *planes(ps))
         cpu.append(time.thread_time() - c0)
         if m is None:
             continue
