@@ -16,6 +16,7 @@ from autopilot_sim.sensors.laser import Laser, laser_head
 from autopilot_sim.world.building_file import load_building
 from autopilot_sim.world.raycast import Raycaster
 from autopilot_sim.world.textures import texture_intensity
+from companion.config import CompanionConfig
 from companion.estimation.inertial_velocity import InertialVelocityKF
 from companion.estimation.scan_projection import ScanProjector
 from companion.pipeline import _median_or_nan
@@ -209,3 +210,15 @@ def test_plain_walls_measured_on_the_floor_tiles(corridor):
     vv = VisualVelocity(VisualVelocityConfig(frame_stride=1))
     assert len(fly(Rig(corridor, pose), vv, times, mirrors=False)) <= 2
     assert vv.counts["few_depths"] >= 9
+
+
+def test_delayed_velocity_measured_against_the_filters_velocity_then():
+    # the laser odometry keeps its velocities of the last second; a measurement from 0.1 s ago is
+    # compared with the velocity then (interpolated), the innovation applied now
+    from companion.estimation.laser_odometry import LaserOdometry
+    od = LaserOdometry(CompanionConfig().laser.head())
+    od._v_hist = [(1.0, np.array([0.0, 0.0])), (1.1, np.array([1.0, 0.0]))]
+    np.testing.assert_allclose(od._velocity_at(1.05, 1.2, np.array([2.0, 0.0])), [0.5, 0.0])
+    np.testing.assert_allclose(od._velocity_at(1.15, 1.2, np.array([2.0, 0.0])), [1.5, 0.0])  # between the last scan and now
+    np.testing.assert_allclose(od._velocity_at(0.5, 1.2, np.array([2.0, 0.0])), [0.0, 0.0])  # clamped
+    np.testing.assert_allclose(od._velocity_at(1.3, 1.2, np.array([2.0, 0.0])), [2.0, 0.0])
