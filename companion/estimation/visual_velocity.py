@@ -290,58 +290,55 @@ class VisualVelocity:
         self.counts["measurements"] += 1
         return VelocityMeasurement(t0, t1, Rz.T @ dp_w / dt, A @ cov_t @ A.T, int(len(Q)), int(inl), float(rms))
 
+    def _reprojection(self, P, x1):
+        """Residuals (px, (n, 2)) of the points ``P`` (frame 1) against ``x1``, and their Jacobians
+        (n, 2, 3) in the translation; None when a point is not in front of the camera."""
+        f = self.f
+        z = P[:, 2]
+        if np.any(z <= 0.05):
+            return None, None
+        r = (np.column_stack([P[:, 0] / z, P[:, 1] / z]) - x1) * f
+        J = np.zeros((len(z), 2, 3))
+        J[:, 0, 0] = J[:, 1, 1] = f / z
+        J[:, 0, 2] = -f * P[:, 0] / z ** 2
+        J[:, 1, 2] = -f * P[:, 1] / z ** 2
+        return r, J
+
     def _fit(self, Q, x1):
         """Translation t (frame 1) minimising the reprojection of ``Q + t`` onto ``x1`` (normalised
         coordinates); (t, cov, inliers, rms px) or (None, ...)."""
         cfg = self.cfg
-        f = self.f
+        fail = None, None, 0, 0.0
         use = np.ones(len(Q), bool)
         t = np.zeros(3)
         for rnd in range(2):
             for _ in range(6):
-                P = Q[use] + t
-                z = P[:, 2]
-                if np.any(z <= 0.05):
-                    return None, None, 0, 0.0
-                r = (np.column_stack([P[:, 0] / z, P[:, 1] / z]) - x1[use]) * f  # px
-                J = np.zeros((len(z), 2, 3))
-                J[:, 0, 0] = f / z
-                J[:, 0, 2] = -f * P[:, 0] / z ** 2
-                J[:, 1, 1] = f / z
-                J[:, 1, 2] = -f * P[:, 1] / z ** 2
+                r, J = self._reprojection(Q[use] + t, x1[use])
+                if r is None:
+                    return fail
                 e = np.linalg.norm(r, axis=1)
                 w = np.where(e <= cfg.huber_px, 1.0, cfg.huber_px / np.maximum(e, 1e-12))
-                H = np.einsum("n,nki,nkj->ij", w, J, J)
-                g = np.einsum("n,nki,nk->i", w, J, r)
                 try:
-                    step = -np.linalg.solve(H, g)
+                    step = -np.linalg.solve(np.einsum("n,nki,nkj->ij", w, J, J), np.einsum("n,nki,nk->i", w, J, r))
                 except np.linalg.LinAlgError:
-                    return None, None, 0, 0.0
+                    return fail
                 t = t + step
                 if np.linalg.norm(step) < 1e-6:
                     break
             if rnd == 0:
-                P = Q + t
-                z = P[:, 2]
-                if np.any(z <= 0.05):
-                    return None, None, 0, 0.0
-                e_all = np.linalg.norm((np.column_stack([P[:, 0] / z, P[:, 1] / z]) - x1) * f, axis=1)
-                use = e_all <= cfg.outlier_px
+                r, _ = self._reprojection(Q + t, x1)
+                if r is None:
+                    return fail
+                use = np.linalg.norm(r, axis=1) <= cfg.outlier_px
                 if use.sum() < cfg.min_tracks:
-                    return None, None, 0, 0.0
-        P = Q[use] + t
-        z = P[:, 2]
-        r = (np.column_stack([P[:, 0] / z, P[:, 1] / z]) - x1[use]) * f
+                    return fail
+        r, J = self._reprojection(Q[use] + t, x1[use])
+        if r is None:
+            return fail
         n = int(use.sum())
         sigma = max(cfg.pixel_sigma_px, float(np.sqrt(np.sum(r * r) / max(2 * n - 3, 1))))
-        J = np.zeros((n, 2, 3))
-        J[:, 0, 0] = f / z
-        J[:, 0, 2] = -f * P[:, 0] / z ** 2
-        J[:, 1, 1] = f / z
-        J[:, 1, 2] = -f * P[:, 1] / z ** 2
-        H = np.einsum("nki,nkj->ij", J, J)
         try:
-            cov = sigma ** 2 * np.linalg.inv(H)
+            cov = sigma ** 2 * np.linalg.inv(np.einsum("nki,nkj->ij", J, J))
         except np.linalg.LinAlgError:
-            return None, None, 0, 0.0
+            return fail
         return t, cov, n, float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
