@@ -47,6 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-camera", action="store_true", help="do not render the camera (faster; no visual loop closure, no visual velocity)")
     p.add_argument("--record-inputs", action="store_true",
                    help="the companion records its input stream into OUT/companion/inputs.bin (python -m tools.replay_inputs OUT)")
+    p.add_argument("--record-images", action="store_true",
+                   help="with --record-inputs: the camera frames too (about 55 MB per minute more), so that the replay has the visual velocity and visual loop closure")
     p.add_argument("--timeout", type=float, default=None, help="wall seconds before the flight is abandoned (default: from the scenario)")
     kill = p.add_mutually_exclusive_group()
     kill.add_argument("--kill-companion-at", type=float, default=None, metavar="S",
@@ -68,14 +70,18 @@ def _failsafe_run(args) -> bool:
     return args.kill_companion_at is not None or args.kill_companion_after_item is not None
 
 
-def companion_args(sc, port_offset: int, zenoh: str, out: Path, record_inputs: bool = False) -> list[str]:
+def companion_args(sc, port_offset: int, zenoh: str, out: Path, record_inputs: bool = False,
+                   record_images: bool = False) -> list[str]:
     """``floorhop companion`` arguments: links on the flight's ports, lockstep, recordings in
-    ``out/companion`` (with ``record_inputs``, its input stream in ``out/companion/inputs.bin``),
-    then ``--set`` the start pose and the scenario's ``companion:`` overrides."""
+    ``out/companion`` (with ``record_inputs``, its input stream in ``out/companion/inputs.bin``,
+    with ``record_images`` the camera frames in it too), then ``--set`` the start pose and the
+    scenario's ``companion:`` overrides."""
     a = ["companion", "--mavlink", f"udpout:127.0.0.1:{14580 + port_offset}", "--zenoh", zenoh, "--lockstep",
          "--out", str(out / "companion")]
     if record_inputs:
         a += ["--record-inputs", str(out / "companion" / "inputs.bin")]
+        if record_images:
+            a.append("--record-images")
     for ov in sc.companion_overrides():
         a += ["--set", ov]
     return a
@@ -86,6 +92,8 @@ def run(args) -> int:
     from mission.processes import Child, FlightSupervisor, SimWatch
     from mission.scenario_file import load_scenario_with_building
 
+    if getattr(args, "record_images", False) and not getattr(args, "record_inputs", False):
+        raise FloorhopError("--record-images needs --record-inputs")
     sc, building = load_scenario_with_building(args.scenario)
     if args.mocap and _failsafe_run(args):
         raise FloorhopError("--kill-companion-* needs the companion: not with --mocap")
@@ -127,7 +135,8 @@ def run(args) -> int:
         if not args.mocap:
             # the operator tells the companion its known take-off spot, so the scenario's map-frame
             # waypoints mean the same place to the estimate as to the building
-            companion = Child("companion", companion_args(sc, n, zenoh, out, getattr(args, "record_inputs", False)), out / "logs" / "companion.log")
+            companion = Child("companion", companion_args(sc, n, zenoh, out, getattr(args, "record_inputs", False),
+                                                              getattr(args, "record_images", False)), out / "logs" / "companion.log")
             children.append(companion)
         with VehicleClient(f"udpin://127.0.0.1:{14540 + n}", timeout_s=120.0) as v:
             v.wait_health(timeout_s=180.0)

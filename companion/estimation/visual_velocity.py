@@ -4,8 +4,8 @@ Why: along a featureless corridor the laser match observes nothing along the cor
 inertial velocity filter (``inertial_velocity.py``) has only the rotor drag there, and the drag
 measures the speed only as well as the accelerometer's bias is known (about 0.04-0.12 m/s with
 the simulator's IMU: up to 0.9 m of drift over one corridor, BENCHMARKS "Sixth session"). The
-camera sees the textured side walls move past; the laser has just measured how far away those
-walls are. Together they give the velocity along the corridor, independent of the accelerometer.
+camera sees the walls, floor and ceiling move past; the laser has just measured how far away
+they are. Together they give the velocity along the corridor, independent of the accelerometer.
 
 Per pair of consecutive frames used (every ``frame_stride``-th; ``t0``, ``t1`` at most
 ``max_interval_s`` apart):
@@ -34,8 +34,9 @@ The result is the mean velocity over the interval. Pure numpy/OpenCV: no I/O.
 API::
 
     vv = VisualVelocity(cfg)
-    m = vv.process(t_s, image_u8, roll, pitch, yaw, scan_level_xy, scan_beams, laser_z_level)
-    # None for the first frame or when too few tracks have depth; else VelocityMeasurement
+    m = vv.process(t_s, image_u8, roll, pitch, yaw, scan_level_xy, scan_beams, laser_z_level,
+                   floor_below_m, ceiling_above_m)
+    # None for a skipped or first frame, or when too few tracks have depth; else VelocityMeasurement
 """
 
 from __future__ import annotations

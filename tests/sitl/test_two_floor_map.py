@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.config import CompanionConfig
 from mission.scenario_file import load_scenario_with_building
 
 pytestmark = pytest.mark.sitl
@@ -79,7 +80,8 @@ def test_the_camera_measured_the_velocity_throughout(flight):
     vis = inertial["visual"]
     print(f"\nvisual velocity: {vis}, fused {inertial['visual_velocity_updates']}, rejected {inertial['visual_velocity_rejected']}, "
           f"CPU {100 * last['modules']['visual']['share']:.1f} % of a core")
+    stride = CompanionConfig().visual_velocity.frame_stride  # the flight's configuration is the default
     assert vis["frames"] > 1000 and vis["wrong_size"] == 0
-    assert vis["measurements"] >= 0.6 * vis["frames"]
+    assert vis["measurements"] >= 0.6 * vis["frames"] / stride
     assert inertial["visual_velocity_updates"] >= 0.95 * vis["measurements"] - 5  # the gate kept nearly all
     assert last["modules"]["visual"]["cpu_s"] > 0

@@ -342,3 +342,10 @@ def test_the_command_lines_take_the_flags(tmp_path):
     fp = argparse.ArgumentParser()
     fly.add_arguments(fp)
     assert fp.parse_args(["s", "--record-inputs"]).record_inputs is True
+    with_images = fly.companion_args(Sc, 0, "tcp/127.0.0.1:7447", tmp_path, record_inputs=True, record_images=True)
+    assert p.parse_args(with_images[1:]).record_images
+    assert "--record-images" not in args
+    assert fp.parse_args(["s", "--record-inputs", "--record-images"]).record_images is True
+    from floorhop.errors import FloorhopError
+    with pytest.raises(FloorhopError, match="--record-inputs"):
+        fly.run(fp.parse_args(["two_floor_return", "--record-images"]))
