@@ -45,6 +45,7 @@ from companion.config import CompanionConfig
 from companion.estimation.altitude_kf import AltitudeKF, FloorEvent
 from companion.estimation.laser_odometry import LaserOdometry, OdometryStep
 from companion.estimation.pose_ekf import PoseEkf, PoseEstimate
+from companion.estimation.scan_projection import ProjectedScan
 from companion.estimation.visual_velocity import VisualVelocity
 from companion.sources import ImageSample, ImuSample, OdometrySample, ScanSample
 from companion.sources.samples import AttitudeSample, BaroSample, LocalPositionSample, SweptScanSample
@@ -233,7 +234,7 @@ def json_ready(o):
     return o
 
 
-def _median_or_nan(x: np.ndarray) -> float:
+def finite_median(x: np.ndarray) -> float:
     """Median of the finite values (mirror-beam distances), NaN when there are fewer than 3."""
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
@@ -282,7 +283,7 @@ class Pipeline:
         self.slam = slam
         self._clock = cpu_clock
         self.visual = VisualVelocity(cfg.visual_velocity) if cfg.visual_velocity.enabled else None
-        self._last_proj: tuple | None = None  # (t, level points, beams, floor below, ceiling above) of the last matched scan
+        self._last_proj: tuple[float, ProjectedScan] | None = None  # the last matched scan (pose time, projection)
         self._visual_pending = None  # (VelocityMeasurement, gyro yaw at its t1)
         pc = cfg.pipeline
         cap = max(256, int(pc.attitude_history_s * 500))
@@ -459,7 +460,8 @@ class Pipeline:
         pts = beams = None
         down = up = math.nan
         if scan is not None and abs(scan[0] - s.t_s) <= vc.scan_age_max_s:
-            pts, beams, down, up = scan[1], scan[2], scan[3], scan[4]
+            p = scan[1]
+            pts, beams, down, up = p.points_xy_m, p.beam_index, finite_median(p.down_m), finite_median(p.up_m)
         lz = float((euler_to_rot(roll, pitch, 0.0) @ np.asarray(self.cfg.laser.offset_frd_m, float))[2])
         m = self.visual.process(s.t_s, np.asarray(s.image), roll, pitch, yaw, pts, beams, lz, down, up)
         if m is not None:
@@ -566,7 +568,7 @@ class Pipeline:
             vis = self._visual_for_scan(t_p, float(yaw_g[self.odometry.mid_beam])) if self.visual is not None else None
             step = self.odometry.process(s.t_s, s.ranges_m, dt_beam, roll, pitch, yaw_g, v_odom, proj, f_lvl, f_body, vis)
         if self.visual is not None:
-            self._last_proj = (t_p, proj.points_xy_m, proj.beam_index, _median_or_nan(proj.down_m), _median_or_nan(proj.up_m))
+            self._last_proj = (t_p, proj)
         self._t_last_matched = t_p
         self._last_step = step
         self.counts["matched"] += 1

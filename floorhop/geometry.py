@@ -12,6 +12,10 @@ from __future__ import annotations
 import numpy as np
 
 
+# a camera's optical frame axes in the body frame FRD (columns: x right, y down, z forward)
+R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
 def wrap_angle(a):
     """Wrap an angle (rad, scalar or array) into [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi

@@ -35,14 +35,12 @@ from autopilot_sim.sensors.laser import RayCaster
 from autopilot_sim.world.camera_cast import cast_one_origin
 from autopilot_sim.world.cast_scene import CastScene
 from autopilot_sim.world.ray_hits import Rays
-from floorhop.geometry import euler_to_rot
+from floorhop.geometry import R_BODY_OPTICAL, euler_to_rot
 
 log = logging.getLogger(__name__)
 
 TextureFn = Callable[[np.ndarray, np.ndarray, np.ndarray, int], np.ndarray]
 
-# optical frame axes expressed in the body frame FRD (columns: x right, y down, z forward)
-R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 _NED_TO_XYE = np.array([[1.0], [1.0], [-1.0]])  # row factors: NED (x, y, z) -> plan x, y, elevation
 NOISE_LEVELS = 1 << 16  # quantiles of the read-noise table (drawn with uint16)
 # one allocation of this size, freed at once, when a camera is made (glibc adapts its thresholds

@@ -49,13 +49,11 @@ import cv2
 import numpy as np
 
 from floorhop.config import Section, param
-from floorhop.geometry import euler_to_rot
+from floorhop.geometry import R_BODY_OPTICAL, euler_to_rot
 
 log = logging.getLogger(__name__)
 
-# the camera's optical frame (x right, y down, z forward) in the body frame FRD (x fwd, y right, z down)
 CANDIDATES = 6  # scan segments tried per ray in ray_scan_depth
-R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 class VisualVelocityConfig(Section):
@@ -106,11 +104,6 @@ class VelocityMeasurement:
     @property
     def t_mid_s(self) -> float:
         return 0.5 * (self.t0_s + self.t1_s)
-
-
-def level_rotation(roll: float, pitch: float) -> np.ndarray:
-    """Body FRD -> level frame (yaw removed): ``Ry(pitch) Rx(roll)``."""
-    return euler_to_rot(roll, pitch, 0.0)
 
 
 def ray_scan_depth(c_xy: np.ndarray, d_xy: np.ndarray, pts: np.ndarray, beams: np.ndarray,
@@ -171,10 +164,6 @@ class VisualVelocity:
         self._n_seen = 0
         self.counts = {"frames": 0, "measurements": 0, "few_tracks": 0, "few_depths": 0, "no_scan": 0, "gaps": 0, "out_of_order": 0, "wrong_size": 0}
 
-    def reset(self) -> None:
-        self._prev = None
-        self._n_seen = 0
-
     # ---------------------------------------------------------------------------- one frame
     def process(self, t_s: float, image: np.ndarray, roll: float, pitch: float, yaw: float,
                 scan_level_xy: np.ndarray | None, scan_beams: np.ndarray | None,
@@ -227,7 +216,7 @@ class VisualVelocity:
         (module docstring, step 2); their points in the camera frame."""
         cfg = self.cfg
         xn = np.column_stack([(corners[:, 0] - self.cx) / self.f, (corners[:, 1] - self.cy) / self.f, np.ones(len(corners))])
-        R_lb = level_rotation(roll, pitch)
+        R_lb = euler_to_rot(roll, pitch, 0.0)  # body -> level frame
         R_lc = R_lb @ self.R_body_cam
         d_l = xn @ R_lc.T  # ray directions (z-depth 1) in the level frame
         c_l = R_lb @ self.c_body

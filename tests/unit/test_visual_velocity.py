@@ -19,7 +19,7 @@ from autopilot_sim.world.textures import texture_intensity
 from companion.config import CompanionConfig
 from companion.estimation.inertial_velocity import InertialVelocityKF
 from companion.estimation.scan_projection import ScanProjector
-from companion.pipeline import _median_or_nan
+from companion.pipeline import finite_median
 from companion.estimation.visual_velocity import VisualVelocity, VisualVelocityConfig, ray_scan_depth
 from floorhop.geometry import euler_to_rot, rot_to_euler
 
@@ -88,7 +88,7 @@ def fly(rig, vv, times, yaw_offset=0.0, shift_scan_m=0.0, mirrors=True):
     out = []
     for t in times:
         img, roll, pitch, yaw, ps = rig.frame(t)
-        planes = (_median_or_nan(ps.down_m), _median_or_nan(ps.up_m)) if mirrors else (math.nan, math.nan)
+        planes = (finite_median(ps.down_m), finite_median(ps.up_m)) if mirrors else (math.nan, math.nan)
         pts = ps.points_xy_m + np.array([0.0, shift_scan_m])
         m = vv.process(t, img, roll, pitch, yaw + yaw_offset, pts, ps.beam_index, 0.0, *planes)
         if m is not None:

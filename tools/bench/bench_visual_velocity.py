@@ -30,7 +30,7 @@ from autopilot_sim.world.raycast import Raycaster
 from autopilot_sim.world.textures import texture_intensity
 from companion.estimation.scan_projection import ScanProjector
 from companion.estimation.visual_velocity import VisualVelocity, VisualVelocityConfig
-from companion.pipeline import _median_or_nan
+from companion.pipeline import finite_median
 from floorhop.geometry import euler_to_rot, rot_to_euler
 
 
@@ -73,7 +73,7 @@ def planes(ps, use=True):
     """The floor's and ceiling's distances from the mirror beams (as the pipeline passes them)."""
     if not use:
         return math.nan, math.nan
-    return _median_or_nan(ps.down_m), _median_or_nan(ps.up_m)
+    return finite_median(ps.down_m), finite_median(ps.up_m)
 
 
 def run(fr, pose, cfg):
