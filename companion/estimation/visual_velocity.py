@@ -67,6 +67,7 @@ class VisualVelocityConfig(Section):
     pitch_deg: float = param(0.0, "camera pitch relative to the body's forward axis, positive up", "deg", ge=-90.0, le=90.0)
     offset_frd_m: tuple[float, float, float] = param((0.05, 0.0, 0.03), "camera centre in the body frame (FRD)", "m")
     max_features: int = param(150, "corners tracked per frame pair", "", ge=8, le=2000)
+    redetect_below: float = param(0.6, "the tracks of the last pair (the fit's inliers) are tracked on into the next one; new corners are detected (away from them) only when fewer than this share of max_features remain (1: fresh corners every frame)", "", ge=0.0, le=1.0)
     min_tracks: int = param(20, "fewer tracks with depth: no measurement", "", ge=4)
     quality_level: float = param(0.01, "Shi-Tomasi quality level", "", gt=0.0, le=1.0)
     min_distance_px: float = param(10.0, "least distance between corners", "px", ge=1.0)
@@ -161,8 +162,9 @@ class VisualVelocity:
         self.R_body_cam = euler_to_rot(0.0, math.radians(cfg.pitch_deg), 0.0) @ R_BODY_OPTICAL
         self.c_body = np.asarray(cfg.offset_frd_m, dtype=float)
         self._prev: tuple | None = None  # (t, image, R_wb, corners (K, 2) px, P_cam (K, 3) or None)
+        self._carried: np.ndarray | None = None  # the last pair's inlier tracks in its frame 1 (px), tracked on
         self._n_seen = 0
-        self.counts = {"frames": 0, "measurements": 0, "few_tracks": 0, "few_depths": 0, "no_scan": 0, "gaps": 0, "out_of_order": 0, "wrong_size": 0}
+        self.counts = {"frames": 0, "measurements": 0, "few_tracks": 0, "few_depths": 0, "no_scan": 0, "gaps": 0, "out_of_order": 0, "wrong_size": 0, "detections": 0}
 
     # ---------------------------------------------------------------------------- one frame
     def process(self, t_s: float, image: np.ndarray, roll: float, pitch: float, yaw: float,
@@ -193,6 +195,7 @@ class VisualVelocity:
         R_wb = euler_to_rot(roll, pitch, yaw)
         out = None
         prev = self._prev
+        self._carried, carried = None, None
         if prev is not None:
             if t_s <= prev[0]:
                 self.counts["out_of_order"] += 1
@@ -200,8 +203,8 @@ class VisualVelocity:
                 self.counts["gaps"] += 1
             elif prev[4] is not None:
                 out = self._measure(prev, t_s, img, R_wb)
-        corners = cv2.goodFeaturesToTrack(img, cfg.max_features, cfg.quality_level, cfg.min_distance_px, blockSize=5)
-        corners = np.zeros((0, 2), np.float32) if corners is None else corners.reshape(-1, 2)
+                carried = self._carried
+        corners = self._corners(img, carried)
         P = None
         if scan_level_xy is None or scan_beams is None:
             self.counts["no_scan"] += 1
@@ -210,6 +213,26 @@ class VisualVelocity:
                                       floor_below_m, ceiling_above_m)
         self._prev = (t_s, img, R_wb, corners, P)
         return out
+
+    def _corners(self, img, carried):
+        """The corners to track from this frame: the carried tracks, topped up with new Shi-Tomasi
+        corners at least ``min_distance_px`` from them when fewer than ``redetect_below`` of
+        ``max_features`` are left (detection is the largest cost of a frame)."""
+        cfg = self.cfg
+        have = np.zeros((0, 2), np.float32) if carried is None else carried.astype(np.float32)
+        if len(have) >= cfg.redetect_below * cfg.max_features and len(have):
+            return have
+        self.counts["detections"] += 1
+        mask = None
+        if len(have):
+            mask = np.full(img.shape, 255, np.uint8)
+            r = max(int(round(cfg.min_distance_px)), 1)
+            for x, y in np.rint(have).astype(int):
+                cv2.circle(mask, (int(x), int(y)), r, 0, -1)
+        new = cv2.goodFeaturesToTrack(img, cfg.max_features - len(have), cfg.quality_level, cfg.min_distance_px,
+                                      mask=mask, blockSize=5) if cfg.max_features > len(have) else None
+        new = np.zeros((0, 2), np.float32) if new is None else new.reshape(-1, 2)
+        return np.concatenate([have, new]) if len(have) else new
 
     def _depths(self, corners, roll, pitch, pts, beams, laser_z, floor_below=math.nan, ceiling_above=math.nan):
         """Keep the corners whose ray meets a scanned wall, or the floor or ceiling short of it
@@ -267,10 +290,14 @@ class VisualVelocity:
         R_wc0, R_wc1 = R_wb0 @ self.R_body_cam, R_wb1 @ self.R_body_cam
         R10 = R_wc1.T @ R_wc0
         Q = P0 @ R10.T  # the points rotated into frame 1; P1 = Q + t
-        t, cov_t, inl, rms = self._fit(Q, x1)
+        t, cov_t, inl, rms, use = self._fit(Q, x1)
         if t is None:
             self.counts["few_tracks"] += 1
             return None
+        h, w = img1.shape
+        u_in = u1[use]
+        inside = (u_in[:, 0] >= 0) & (u_in[:, 0] <= w - 1) & (u_in[:, 1] >= 0) & (u_in[:, 1] <= h - 1)
+        self._carried = u_in[inside]
         dt = t1 - t0
         dc_w = -R_wc1 @ t
         dp_w = dc_w - (R_wb1 - R_wb0) @ self.c_body
@@ -296,9 +323,9 @@ class VisualVelocity:
 
     def _fit(self, Q, x1):
         """Translation t (frame 1) minimising the reprojection of ``Q + t`` onto ``x1`` (normalised
-        coordinates); (t, cov, inliers, rms px) or (None, ...)."""
+        coordinates); (t, cov, inliers, rms px, inlier mask) or (None, ...)."""
         cfg = self.cfg
-        fail = None, None, 0, 0.0
+        fail = None, None, 0, 0.0, None
         use = np.ones(len(Q), bool)
         t = np.zeros(3)
         for rnd in range(2):
@@ -331,4 +358,4 @@ class VisualVelocity:
             cov = sigma ** 2 * np.linalg.inv(np.einsum("nki,nkj->ij", J, J))
         except np.linalg.LinAlgError:
             return fail
-        return t, cov, n, float(np.sqrt(np.mean(np.sum(r * r, axis=1))))
+        return t, cov, n, float(np.sqrt(np.mean(np.sum(r * r, axis=1)))), use

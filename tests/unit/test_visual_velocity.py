@@ -132,6 +132,25 @@ def test_every_second_frame_by_default(corridor):
     assert np.all(np.abs(err[:, 0]) < 0.05) and abs(err[:, 0].mean()) < 0.015
 
 
+def test_tracks_carried_on_and_topped_up(corridor):
+    # the last pair's inliers are tracked into the next pair: corners are detected on only some
+    # frames (at 1 m/s along the corridor the tracks leave the image and are topped up), and the
+    # speed is as accurate as with fresh corners on every frame
+    times = np.arange(0.0, 3.05, 0.1)
+    carried = VisualVelocity(VisualVelocityConfig(frame_stride=1))
+    fresh = VisualVelocity(VisualVelocityConfig(frame_stride=1, redetect_below=1.0))
+    res_c = fly(Rig(corridor, straight(1.0)), carried, times)
+    res_f = fly(Rig(corridor, straight(1.0)), fresh, times)
+    assert len(res_c) == len(res_f) == 30
+    assert fresh.counts["detections"] == 31
+    assert 2 <= carried.counts["detections"] <= 20
+    err_c = np.array([m.velocity_m_s[0] - vt[0] for m, vt in res_c])
+    err_f = np.array([m.velocity_m_s[0] - vt[0] for m, vt in res_f])
+    assert np.all(np.abs(err_c) < 0.05) and abs(err_c.mean()) < 0.015
+    assert np.sqrt(np.mean(err_c ** 2)) < np.sqrt(np.mean(err_f ** 2)) + 0.005
+    assert all(m.inliers >= 20 for m, _ in res_c)
+
+
 def test_turning_while_moving(corridor):
     # yawing at 0.5 rad/s while flying 0.6 m/s forward: the rotation comes from the attitude, the
     # translation from the flow; a constant yaw offset of the attitude changes nothing

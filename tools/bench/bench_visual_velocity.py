@@ -1,11 +1,13 @@
 """Benchmark: the visual velocity (camera flow with the laser's depth, issue #7) on frames and
 scans of the simulator's own camera and laser along corridors of ``two_floor_loops``.
 
-Accuracy: the measured velocity (level frame, each 0.1 s frame pair) against the true mean
-velocity over the same interval; baseline in the same run: the same measurement without the blur
-(the point-sampled textures alias). Time: thread CPU per frame (``VisualVelocity.process``: blur,
-corners, two-way Lucas-Kanade, depths, fit), beside OpenCV's dense Farneback flow on the same
-frames (the usual dense alternative, flow only).
+Accuracy: the measured velocity (level frame, each frame pair used) against the true mean
+velocity over the same interval; baselines in the same run: the same measurement without the blur
+(the point-sampled textures alias), and with fresh corners on every frame used
+(``redetect_below`` 1, the session-6 method; the default tracks the last pair's inliers on).
+Time: thread CPU per frame (``VisualVelocity.process``: blur, corners, two-way Lucas-Kanade,
+depths, fit), for the default and the fresh-corner baseline, beside OpenCV's dense Farneback flow
+on the same frames (the usual dense alternative, flow only).
 
     python -m tools.bench.bench_visual_velocity [--seconds 6] [--stride N]
 
@@ -98,15 +100,17 @@ def main(argv=None) -> int:
     ap.add_argument("--stride", type=int, default=None, help="frame_stride (default: the configuration's)")
     args = ap.parse_args(argv)
     caster = Raycaster(load_building("two_floor_loops"))
-    all_cpu, all_far = [], []
-    print("| trajectory | pairs | along-track error mean / RMS (cm/s) | lateral RMS (cm/s) | unblurred (baseline): along mean / RMS | CPU per camera frame mean / p90 (ms) |")
-    print("|---|---|---|---|---|---|")
+    all_cpu, all_far, all_fresh = [], [], []
+    print("| trajectory | pairs | along-track error mean / RMS (cm/s) | lateral RMS (cm/s) | unblurred (baseline): along mean / RMS | fresh corners (baseline): along mean / RMS | CPU per camera frame mean / p90 (ms) | fresh corners: CPU mean (ms) |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, pose in trajectories().items():
         fr = frames(caster, pose, args.seconds)
         base = VisualVelocityConfig() if args.stride is None else VisualVelocityConfig(frame_stride=args.stride)
         e, cpu, counts = run(fr, pose, base)
         e0, _, _ = run(fr, pose, base.model_copy(update={"blur_sigma_px": 0.0}))
+        ef, cpu_f, _ = run(fr, pose, base.model_copy(update={"redetect_below": 1.0}))
         all_cpu += cpu
+        all_fresh += cpu_f
         for (_, a, *_), (_, b, *_) in zip(fr[:-1], fr[1:]):
             c0 = time.thread_time()
             cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 3, 15, 3, 5, 1.2, 0)
@@ -114,9 +118,10 @@ def main(argv=None) -> int:
         cpu_ms = np.array(cpu) * 1e3
         print(f"| {name} | {len(e)} | {100 * e[:, 0].mean():+.2f} / {100 * math.sqrt(np.mean(e[:, 0] ** 2)):.2f} | "
               f"{100 * math.sqrt(np.mean(e[:, 1] ** 2)):.2f} | {100 * e0[:, 0].mean():+.2f} / {100 * math.sqrt(np.mean(e0[:, 0] ** 2)):.2f} | "
-              f"{np.mean(cpu_ms):.2f} / {np.percentile(cpu_ms, 90):.2f} |")
+              f"{100 * ef[:, 0].mean():+.2f} / {100 * math.sqrt(np.mean(ef[:, 0] ** 2)):.2f} | "
+              f"{np.mean(cpu_ms):.2f} / {np.percentile(cpu_ms, 90):.2f} | {1e3 * np.mean(cpu_f):.2f} |")
     print(f"\nCPU per camera frame, all: mean {1e3 * statistics.mean(all_cpu):.2f} ms (at 10 Hz: {statistics.mean(all_cpu) * 10 * 100:.1f} % of a core); "
-          f"baseline Farneback dense flow alone: mean {1e3 * statistics.mean(all_far):.2f} ms")
+          f"baselines: fresh corners every frame {1e3 * statistics.mean(all_fresh):.2f} ms; Farneback dense flow alone {1e3 * statistics.mean(all_far):.2f} ms")
     return 0
 
 
