@@ -215,7 +215,7 @@ def closure_event(c) -> dict:
     return {"t_s": float(c.t_new_s), "event": "loop_closure", "old_id": int(c.old_id), "new_id": int(c.new_id),
             "t_old_s": float(c.t_old_s), "floor": int(c.floor), "source": c.source,
             "z_xy_psi": [float(v) for v in c.z_xy_psi], "score": float(c.score), "correction_m": float(c.correction_m),
-            "applied": bool(c.applied)}
+            "applied": bool(c.applied), "t_applied_s": float(c.t_applied_s)}
 
 
 def json_ready(o):

@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import os
+import socket
 import time
 from pathlib import Path
 
@@ -61,6 +62,31 @@ def _offset(args) -> int:
     if args.port_offset is not None:
         return args.port_offset
     return 10 * (os.getpid() % 500) + 100  # several flights on one machine do not collide
+
+
+# the local ports a flight binds (port offset added): the simulator's GCS, API and onboard links,
+# MAVSDK's listening port, and the Zenoh router of the simulator
+FLIGHT_UDP_PORTS = {18570: "simulator GCS link", 14557: "simulator API link", 14580: "simulator onboard link",
+                    14540: "MAVSDK (this ground station)"}
+FLIGHT_TCP_PORTS = {7447: "Zenoh"}
+
+
+def busy_ports(port_offset: int) -> list[str]:
+    """The flight's local ports (``FLIGHT_UDP_PORTS``, ``FLIGHT_TCP_PORTS`` + the offset) that
+    another process holds now, as "PORT (what)"."""
+    out = []
+    for kind, ports in ((socket.SOCK_DGRAM, FLIGHT_UDP_PORTS), (socket.SOCK_STREAM, FLIGHT_TCP_PORTS)):
+        for base, what in ports.items():
+            s = socket.socket(socket.AF_INET, kind)
+            if kind == socket.SOCK_STREAM:  # a closed connection's TIME_WAIT does not hold the port
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", base + port_offset))
+            except OSError:
+                out.append(f"{base + port_offset} ({what}, {'udp' if kind == socket.SOCK_DGRAM else 'tcp'})")
+            finally:
+                s.close()
+    return out
 
 
 FAILSAFE_PARAMS = ("FH_VIS_LOSS_ACT", "FH_VIS_HOLD_T", "FH_CMP_LOSS_T", "FH_CMP_LOSS_ACT", "COM_DISARM_LAND", "EKF2_NOAID_TOUT")
@@ -107,9 +133,13 @@ def run(args) -> int:
         if not 0 <= k < last:
             raise FloorhopError(f"--kill-companion-after-item {k}: the mission has items 0..{last}; the companion must "
                                 f"die before the last one")
+    n = _offset(args)
+    busy = busy_ports(n)
+    if busy:
+        raise LinkError(f"--port-offset {n}: in use by another process: {', '.join(busy)} "
+                        f"(another simulator or flight?); choose another --port-offset")
     out = Path(args.out or f"runs/{sc.name}")
     out.mkdir(parents=True, exist_ok=True)
-    n = _offset(args)
     zenoh = f"tcp/127.0.0.1:{7447 + n}"
     sim_args = ["sim", "--lockstep", "--speed", str(args.speed), "--seed", str(args.seed), "--port-offset", str(n),
                 "--zenoh", zenoh, "--out", str(out / "sim"), "--quiet"]
@@ -138,7 +168,14 @@ def run(args) -> int:
             companion = Child("companion", companion_args(sc, n, zenoh, out, getattr(args, "record_inputs", False),
                                                               getattr(args, "record_images", False)), out / "logs" / "companion.log")
             children.append(companion)
-        with VehicleClient(f"udpin://127.0.0.1:{14540 + n}", timeout_s=120.0) as v:
+        try:
+            client = VehicleClient(f"udpin://127.0.0.1:{14540 + n}", timeout_s=120.0).connect()
+        except LinkError:
+            for c in children:  # a process that died at start-up says why
+                if not c.alive():
+                    raise LinkError(f"the {c.name} exited ({c.proc.returncode}):\n{c.tail()}") from None
+            raise
+        with client as v:
             v.wait_health(timeout_s=180.0)
             _set_params(v, sc, result)
             if _failsafe_run(args):

@@ -88,7 +88,8 @@ class ClosureRecord:
     ``source`` "visual" or "proximity"; the verifier's score, overlap and correction (m); the
     largest keyframe displacement of the optimisation (m); times (s, by the clock given, NaN
     without one) of verification, optimisation and re-render; ``applied`` (keyframes moved by at
-    least ``min_shift_m``: map re-rendered, frame corrected) and ``t_applied_s`` (data time)."""
+    least ``min_shift_m``: map re-rendered, frame corrected), ``t_applied_s`` (data time the frame
+    correction began) and ``t_rendered_s`` (data time the re-rendered layers were taken in)."""
 
     old_id: int
     new_id: int
@@ -109,6 +110,7 @@ class ClosureRecord:
     applied: bool = False
     rerendered_floors: tuple[int, ...] = ()
     t_applied_s: float = float("nan")
+    t_rendered_s: float = float("nan")
 
 
 @dataclass
@@ -141,10 +143,24 @@ class KeyframeJob:
 
 @dataclass
 class JobResult:
+    """A keyframe's outcome. An applied closure carries the optimised poses and the floors whose
+    layers are to be re-rendered (``render_floors``); the re-render is a second result
+    (:class:`RenderResult`), so the frame correction need not wait for it."""
+
     job_id: int
     closure: ClosureRecord | None = None
     poses: dict[int, np.ndarray] | None = None  # all nodes up to job_id, when applied
-    grids: dict = field(default_factory=dict)  # floor -> re-rendered OccupancyGrid
+    render_floors: tuple[int, ...] = ()
+
+
+@dataclass
+class RenderResult:
+    """The layers re-rendered after the closure of keyframe ``job_id`` (floor -> OccupancyGrid),
+    and the time it took (s, by the backend's clock; NaN without one)."""
+
+    job_id: int
+    grids: dict = field(default_factory=dict)
+    rerender_s: float = float("nan")
 
 
 def _mono(image) -> np.ndarray | None:
@@ -297,14 +313,20 @@ class LoopClosureBackend:
                  lc.i, lc.j, job.floor, source, lc.score, lc.correction_m, rec.shift_max_m)
         if rec.shift_max_m >= cfg.min_shift_m:
             floors = {self.nodes[k].floor for k in np.flatnonzero(shift >= cfg.min_shift_m)} | {job.floor}
-            res.grids = {f: self.render(f) for f in sorted(floors)}
             res.poses = {n.id: n.pose_xy_theta.copy() for n in self.nodes}
-            rec.applied, rec.rerendered_floors = True, tuple(sorted(floors))
+            res.render_floors = tuple(sorted(floors))
+            rec.applied, rec.rerendered_floors = True, res.render_floors
             self.stats["applied"] += 1
             self.stats["rerenders"] += len(floors)
-        rec.rerender_s = self._now() - t2
         res.closure = rec
         return res
+
+    def render_result(self, res: JobResult) -> RenderResult:
+        """The re-render an applied closure asks for (``res.render_floors``), from the graph's
+        poses as that closure left them (call it before the next keyframe's :meth:`process`)."""
+        t0 = self._now()
+        grids = {f: self.render(f) for f in res.render_floors}
+        return RenderResult(res.job_id, grids, self._now() - t0)
 
     def _sync_poses(self) -> None:
         poses = self.graph.poses

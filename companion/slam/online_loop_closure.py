@@ -20,9 +20,13 @@ front end (pose on its floor's layer, scan points, the camera image nearest in t
    if a keyframe moved more than ``min_shift_m``, the floors concerned are re-rendered from their
    keyframes (those whose scan was integrated) at the new poses.
 
-Applying a result (on the estimation thread, at a scan): the keyframe poses are replaced, the
-layers swapped, the SLAM frame is corrected — ``dT`` (the newest optimised keyframe's pose change)
-is composed into ``T``, the transform from EKF 1's map frame to the corrected SLAM frame. The
+Applying a result (on the estimation thread, at a scan) comes in two parts. First the optimised
+poses: the keyframe poses are replaced and the SLAM frame is corrected — ``dT`` (the newest
+optimised keyframe's pose change) is composed into ``T``, the transform from EKF 1's map frame to
+the corrected SLAM frame. Then, once the worker has re-rendered them, the layers are swapped. In
+between (the re-render took up to 6 s of wall time in flight, with two floors of ~1,000
+keyframes) the layers are still in the old frame: the front end is ``suspended`` (no match, no
+integration; keyframes go on), and EKF 1 already moves to the corrected frame. The
 front end works in the corrected frame (the prediction is taken into it by ``T``, its corrections
 handed back through ``T^-1``); EKF 1 is moved towards it by
 :class:`companion.pipeline.FrameCorrection` pieces that shift its map->odom offset, each moving
@@ -53,7 +57,7 @@ import numpy as np
 
 from companion.slam.correlative_matcher import voxel_filter
 from companion.slam.loop_closure_backend import (  # noqa: F401 - re-exported: the config and records
-    ClosureRecord, JobResult, KeyframeJob, LoopClosureBackend, OnlineLoopClosureConfig, _mono)
+    ClosureRecord, JobResult, KeyframeJob, LoopClosureBackend, OnlineLoopClosureConfig, RenderResult, _mono)
 from floorhop.geometry import se2_between, se2_compose, se2_inverse, wrap_angle
 
 log = logging.getLogger(__name__)
@@ -88,6 +92,7 @@ class LoopClosingSlam:
         self._jobs: queue.Queue | None = None
         self._results: queue.Queue = queue.Queue()
         self._error: BaseException | None = None
+        self._awaiting: dict[int, ClosureRecord] = {}  # applied closures whose re-render is still to come
         self._thread: threading.Thread | None = None
         if cfg.worker == "thread":
             self._jobs = queue.Queue()
@@ -197,9 +202,16 @@ class LoopClosingSlam:
                               self._front_cov.pop(kf.id, None))
             self._submitted += 1
             if self._jobs is None:
-                self._results.put(self.backend.process(job))
+                self._work(job)
             else:
                 self._jobs.put(job)
+
+    def _work(self, job: KeyframeJob) -> None:
+        """Process a keyframe; an applied closure's poses go out first, the re-render after them."""
+        res = self.backend.process(job)
+        self._results.put(res)
+        if res.render_floors:
+            self._results.put(self.backend.render_result(res))
 
     def _run(self) -> None:
         while True:
@@ -207,12 +219,11 @@ class LoopClosingSlam:
             if job is None:
                 return
             try:
-                res = self.backend.process(job)
+                self._work(job)
             except BaseException as e:  # noqa: BLE001 - reported on the estimation thread
                 log.exception("loop closure worker failed on keyframe %d", job.id)
                 self._error = e
-                res = JobResult(job.id)
-            self._results.put(res)
+                self._results.put(JobResult(job.id))
             self._jobs.task_done()
 
     def _collect(self) -> None:
@@ -224,10 +235,15 @@ class LoopClosingSlam:
                 res = self._results.get_nowait()
             except queue.Empty:
                 return
-            if res.closure is not None:
+            if isinstance(res, RenderResult):
+                self._apply_render(res)
+            elif res.closure is not None:
                 self._apply(res)
 
     def _apply(self, res: JobResult) -> None:
+        """An accepted closure: the optimised keyframe poses and the frame correction now; the
+        layers follow with the re-render (:meth:`_apply_render`). Until then the front end's
+        layers are in the old frame, so it neither matches nor integrates (``suspended``)."""
         rec = res.closure
         self.closures.append(rec)
         if not rec.applied:
@@ -241,9 +257,21 @@ class LoopClosingSlam:
         dT = se2_compose(kfs[j].pose_xy_psi, se2_inverse(before_j))
         for kf in kfs[j + 1:]:
             kf.pose_xy_psi = se2_compose(dT, kf.pose_xy_psi)
+        self.T = se2_compose(dT, self.T)
+        self.T[2] = float(wrap_angle(self.T[2]))
+        rec.t_applied_s = self._t_now
+        self._awaiting[j] = rec
+        inner.suspended = True
+
+    def _apply_render(self, rr: RenderResult) -> None:
+        """The re-rendered layers of the closure at keyframe ``rr.job_id``, with the scans the front
+        end integrated after that keyframe added at their corrected poses."""
+        inner = self.inner
+        kfs = inner.keyframes
+        j = rr.job_id
         v = inner.cfg.integrate_voxel_m
         rmax = float(getattr(inner.cfg, "integrate_max_range_m", 0.0) or 0.0)
-        for floor, grid in res.grids.items():
+        for floor, grid in rr.grids.items():
             for kf in kfs[j + 1:]:
                 if kf.layer_id == floor and self._integrated.get(kf.id, False):
                     pts = np.asarray(kf.points_xy_m, float)
@@ -253,9 +281,10 @@ class LoopClosingSlam:
             if floor < len(inner.map.layers):
                 inner.map.layers[floor].grid = grid
         inner.invalidate_cost_map()
-        self.T = se2_compose(dT, self.T)
-        self.T[2] = float(wrap_angle(self.T[2]))
-        rec.t_applied_s = self._t_now
+        rec = self._awaiting.pop(j, None)
+        if rec is not None:
+            rec.rerender_s, rec.t_rendered_s = rr.rerender_s, self._t_now
+        inner.suspended = bool(self._awaiting)
 
     def _step(self, t_s: float, pose_e: np.ndarray) -> np.ndarray | None:
         """The next re-anchoring step (a frame shift of EKF 1's map frame), or None."""

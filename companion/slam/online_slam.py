@@ -233,11 +233,14 @@ class OnlineSlam:
             refine_max_shift_m=max(cfg.window_xy_m, 0.05)))
         self.keyframes: list[SlamKeyframe] = []
         self.updates: list[SlamUpdate] = []
-        self.counts = {"scans": 0, "updates": 0, "corrections": 0, "low_score": 0, "integrated": 0, "no_layer": 0, "cost_maps": 0, "uncertain": 0}
+        self.counts = {"scans": 0, "updates": 0, "corrections": 0, "low_score": 0, "integrated": 0, "no_layer": 0, "cost_maps": 0, "uncertain": 0, "suspended": 0}
         self._n = 0
         self._image: tuple[float, object] | None = None
         self._cost: tuple[int, np.ndarray, np.ndarray, float, CostMap | None] | None = None  # (layer id, box lo, box hi, t_s, map)
         self._last_integrated: dict[int, tuple[float, np.ndarray]] = {}  # layer id -> (t_s, pose)
+        # set by loop closure between its frame correction and its re-rendered layers: the layers
+        # are then in the old frame, so scans are neither matched nor integrated (keyframes go on)
+        self.suspended = False
         if not localise_only:
             self.map.select(0.0)  # the take-off floor
         elif self.map.layers:
@@ -278,6 +281,11 @@ class OnlineSlam:
             return []
         pred = np.asarray(estimate.pose_xy_psi, dtype=float)
         vz = float(estimate.velocity_ned_m_s[2]) if np.isfinite(estimate.velocity_ned_m_s[2]) else 0.0
+        if self.suspended:
+            self.counts["suspended"] += 1
+            self.updates.append(SlamUpdate(float(step.t_s), layer.id, False, float("nan"), pred.copy(), False))
+            self._maybe_keyframe(float(step.t_s), layer, pred, pts)
+            return []
         z, cov, score, matched = self._match(float(step.t_s), layer, pts, pred)
         self.counts["updates"] += 1
         out = []

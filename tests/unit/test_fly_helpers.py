@@ -5,6 +5,8 @@ refusals of impossible option combinations."""
 
 import argparse
 import json
+import random
+import socket
 from types import SimpleNamespace
 
 import pytest
@@ -150,6 +152,30 @@ def test_option_combinations_that_cannot_fly_are_refused_before_anything_starts(
     with pytest.raises(SystemExit):  # one way to kill at a time
         parsed(str(sc), "--kill-companion-at", "3", "--kill-companion-after-item", "2")
     assert not (tmp_path / "o").exists()
+
+
+def test_ports_in_use_are_refused_before_anything_starts(tmp_path):
+    # another process holds the flight's onboard port and its Zenoh port: the flight is refused at
+    # once, naming them, instead of the simulator failing to bind and the client waiting 120 s
+    sc = tmp_path / "s.yaml"
+    sc.write_text(SCENARIO % ("mission", ""))
+    for _ in range(50):
+        n = 50 * random.randrange(100, 600)
+        if not fly.busy_ports(n):
+            break
+    assert not fly.busy_ports(n)
+    u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    t = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        u.bind(("127.0.0.1", 14580 + n))
+        t.bind(("127.0.0.1", 7447 + n))
+        assert fly.busy_ports(n) == [f"{14580 + n} (simulator onboard link, udp)", f"{7447 + n} (Zenoh, tcp)"]
+        with pytest.raises(LinkError, match=rf"--port-offset {n}: in use by another process: {14580 + n} .*choose another"):
+            fly.run(parsed(str(sc), "--port-offset", str(n), "--out", str(tmp_path / "o")))
+    finally:
+        u.close()
+        t.close()
+    assert not (tmp_path / "o").exists() and not fly.busy_ports(n)
 
 
 def test_companion_args_carry_the_start_pose_and_the_scenarios_companion_key(tmp_path):

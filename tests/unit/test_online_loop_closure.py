@@ -276,6 +276,74 @@ def test_the_worker_thread_gives_the_same_closures(loop):
     assert not np.allclose(inner.keyframes[want[0][1]].pose_xy_psi, jobs[want[0][1]].pose_xy_psi)
 
 
+def test_the_frame_is_corrected_before_the_re_render(loop):
+    """The flight's first 76 keyframes again, with the worker's re-render held back (as when it
+    takes seconds in flight): the optimised poses and the frame correction are taken in at once,
+    the front end is suspended on the old layers meanwhile, and the layers come with the render."""
+    from companion.slam.online_slam import SlamKeyframe
+
+    jobs, hook = loop["jobs"][:76], loop["hook"]
+    inner = OnlineSlam(loop["cfg"].slam)
+    lcs = LoopClosingSlam(inner, loop["cfg"].slam.loop_closure, hook.backend.recognizer.vocab)
+    held = []
+
+    def work(job):  # the worker's two results, the re-render held back
+        res = lcs.backend.process(job)
+        lcs._results.put(res)
+        if res.render_floors:
+            held.append(lcs.backend.render_result(res))
+    lcs._work = work
+    for job in jobs:
+        inner.keyframes.append(SlamKeyframe(job.id, job.t_s, job.floor, np.asarray(job.pose_xy_psi).copy(),
+                                            job.points_xy_m.astype(np.float32), job.image))
+        lcs._integrated[job.id] = job.integrated
+    grid0 = inner.map.layers[0].grid
+    lcs._t_now = jobs[-1].t_s
+    lcs._submit(jobs[-1].t_s + 10.0)
+    lcs._collect()
+    applied = [c for c in lcs.closures if c.applied]
+    assert applied and held and all(r.grids for r in held)
+    j = applied[0].new_id
+    assert not np.allclose(inner.keyframes[j].pose_xy_psi, jobs[j].pose_xy_psi)  # poses taken in
+    assert lcs.pending_m > 0.3  # the frame correction is due now
+    assert inner.suspended and inner.map.layers[0].grid is grid0  # the old layer, not matched meanwhile
+    assert all(math.isnan(c.t_rendered_s) for c in applied)
+    for r in held:
+        lcs._results.put(r)
+    lcs._t_now += 2.0
+    lcs._collect()
+    assert not inner.suspended and inner.map.layers[0].grid is not grid0
+    assert all(c.t_rendered_s - c.t_applied_s == pytest.approx(2.0) for c in applied)
+
+
+def test_a_suspended_front_end_neither_matches_nor_integrates(loop):
+    """While a closure's layers are being re-rendered the front end keeps its keyframes but makes
+    no correction and writes nothing into the (old-frame) layer."""
+    hook = loop["hook"]
+    inner = OnlineSlam(loop["cfg"].slam.model_copy(update={"update_every": 1}))
+    step = type("Step", (), {})()
+    step.ok, step.t_s = True, 1.0
+    step.points_xy_m = np.asarray(hook.keyframes[5].points_xy_m, float)
+    est = type("Est", (), {})()
+    est.pose_xy_psi, est.pose_cov_xy_psi = np.array([4.0, 1.4, 0.0]), np.eye(3) * 1e-4
+    est.velocity_ned_m_s, est.rpy_rad = np.zeros(3), np.zeros(3)
+    assert inner.on_scan(step, est, 0) == [] and inner.counts["integrated"] == 1  # empty layer: integrated
+    inner.suspended = True
+    before = inner.map.layers[0].grid.log_odds.copy()
+    for k in range(1, 9):
+        step.t_s = 1.0 + 0.1 * k
+        est.pose_xy_psi = np.array([4.0 + 0.2 * k, 1.4, 0.0])
+        assert inner.on_scan(step, est, 0) == []
+    assert inner.counts["suspended"] == 8
+    assert inner.counts["integrated"] == 1 and inner.counts["corrections"] == 0
+    np.testing.assert_array_equal(inner.map.layers[0].grid.log_odds, before)
+    assert len(inner.keyframes) >= 2  # keyframes go on (1.6 m travelled)
+    inner.suspended = False
+    step.t_s = 2.0
+    inner.on_scan(step, est, 0)
+    assert inner.counts["updates"] == 2 and inner.counts["suspended"] == 8  # matched (or tried) again
+
+
 def test_closures_stay_within_a_floor():
     """Two identical floors (the ring world of test_loop_closure), flown one after the other at the
     same plan poses, the stairwell edge between them: floor 0's lap closes on floor 0; floor 1's
