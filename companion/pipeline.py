@@ -199,12 +199,18 @@ class _Series:
 
 def _closure_counters(slam) -> dict:
     """The loop closure's counters for the status (keyframes, candidates, verifications,
-    accepted, applied, ...) and the last accepted closure's keyframes and correction."""
+    accepted, applied, ...), the scans the front end left unmatched while a re-render was due
+    (``suspended_scans``) and the last accepted closure's keyframes, correction and the data times
+    its frame correction began and its layers were taken in."""
     out = {k: int(v) for k, v in dict(getattr(slam, "stats", {}) or {}).items() if isinstance(v, (int, np.integer))}
+    counts = getattr(slam, "counts", None)
+    if isinstance(counts, dict) and "suspended" in counts:
+        out["suspended_scans"] = int(counts["suspended"])
     if slam.closures:
         c = slam.closures[-1]
         out["last"] = {"old_id": int(c.old_id), "new_id": int(c.new_id), "source": c.source, "t_s": float(c.t_new_s),
-                       "correction_m": float(c.correction_m), "applied": bool(c.applied)}
+                       "correction_m": float(c.correction_m), "applied": bool(c.applied),
+                       "t_applied_s": float(c.t_applied_s), "t_rendered_s": float(getattr(c, "t_rendered_s", math.nan))}
     return out
 
 

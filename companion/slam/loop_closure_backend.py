@@ -57,6 +57,7 @@ class OnlineLoopClosureConfig(Section):
     worker: Literal["inline", "thread"] = param("thread", "where the heavy work runs: inline at the keyframe (deterministic) or in a worker thread")
     visual: bool = param(True, "place recognition on the keyframe images (when images arrive)")
     proximity: bool = param(True, "proximity candidates from the pose graph")
+    prefer_oldest: bool = param(True, "after a candidate verifies, the older candidates are verified too and the closure is made to the oldest that verifies (the best anchored: the take-off keyframes' poses are exact; a later pass agrees with the map's own offset); off: the first that verifies")
     vocabulary_file: str = param("", "bag-of-words vocabulary (.npz; empty: the shipped one)")
     place_recognition: PlaceRecognitionConfig = Field(default_factory=_default_place, description="bag-of-words place recognition")
     verify: LoopClosureConfig = Field(default_factory=_default_verify, description="candidate radius and the strict acceptance test")
@@ -283,12 +284,13 @@ class LoopClosureBackend:
         t0 = self._now()
         lc, source = None, ""
         for old_id, src in cands:
+            if lc is not None and (not cfg.prefer_oldest or old_id >= lc.i):
+                continue
             self.stats["verifications"] += 1
             sigma = math.sqrt(max(self._cum_var[job.id] - self._cum_var[old_id], 0.0))
-            lc = self.verifier.verify(self.nodes, old_id, job.id, sigma)
-            if lc is not None:
-                source = src
-                break
+            r = self.verifier.verify(self.nodes, old_id, job.id, sigma)
+            if r is not None:
+                lc, source = r, src
         t1 = self._now()
         if math.isfinite(t1 - t0):
             self.stats["verify_s"] = self.stats.get("verify_s", 0.0) + (t1 - t0)  # all verifications, timed

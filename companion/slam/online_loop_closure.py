@@ -24,9 +24,10 @@ Applying a result (on the estimation thread, at a scan) comes in two parts. Firs
 poses: the keyframe poses are replaced and the SLAM frame is corrected — ``dT`` (the newest
 optimised keyframe's pose change) is composed into ``T``, the transform from EKF 1's map frame to
 the corrected SLAM frame. Then, once the worker has re-rendered them, the layers are swapped. In
-between (the re-render took up to 6 s of wall time in flight, with two floors of ~1,000
-keyframes) the layers are still in the old frame: the front end is ``suspended`` (no match, no
-integration; keyframes go on), and EKF 1 already moves to the corrected frame. The
+between the layers are still in the old frame: the front end is ``suspended`` (no match, no
+integration; keyframes go on), and EKF 1 already moves to the corrected frame. (When the poses
+waited for the re-render, a closure's keyframe to its first re-anchoring step took 1.3-3.7 s in
+SITL flights, up to 6.6 s with two floors of ~1,000 keyframes: BENCHMARKS "Seventh session".) The
 front end works in the corrected frame (the prediction is taken into it by ``T``, its corrections
 handed back through ``T^-1``); EKF 1 is moved towards it by
 :class:`companion.pipeline.FrameCorrection` pieces that shift its map->odom offset, each moving

@@ -135,6 +135,11 @@ def test_the_status_reports_the_closures(loop):
     c = hook.closures[0]
     assert ev["event"] == "loop_closure" and (ev["old_id"], ev["new_id"]) == (c.old_id, c.new_id)
     assert ev["t_old_s"] < ev["t_s"] and np.allclose(ev["z_xy_psi"], c.z_xy_psi)
+    first = next(c for c in hook.closures if c.applied)
+    ev = json.loads(json.dumps(json_ready(closure_event(first))))
+    # inline, the re-render comes with the poses: taken in at the same scan, nothing left unmatched
+    assert ev["t_applied_s"] == pytest.approx(first.t_applied_s) and first.t_rendered_s == first.t_applied_s
+    assert lc["suspended_scans"] == 0
 
 
 def test_the_layer_is_rerendered_at_the_corrected_poses(loop):
@@ -314,6 +319,33 @@ def test_the_frame_is_corrected_before_the_re_render(loop):
     lcs._collect()
     assert not inner.suspended and inner.map.layers[0].grid is not grid0
     assert all(c.t_rendered_s - c.t_applied_s == pytest.approx(2.0) for c in applied)
+
+
+def test_the_closure_goes_to_the_oldest_candidate_that_verifies(loop):
+    """Candidates 30, 45 and 5 for keyframe 60 (a proximity check is due), of which 30 and 5 would verify: by default the
+    closure is made to 5 (the oldest, best anchored; 45 is not tried once 30 verified), with
+    ``prefer_oldest`` off to 30, the first that verifies. The verifier is replaced to decide."""
+    from companion.slam.loop_closure import LoopConstraint
+
+    jobs = loop["jobs"][:61]
+    slam_cfg = loop["cfg"].slam
+    for prefer, want_old, want_tried in ((True, 5, [30, 5]), (False, 30, [30])):
+        cfg = slam_cfg.loop_closure.model_copy(update={"visual": False, "prefer_oldest": prefer})
+        be = LoopClosureBackend(cfg, slam_cfg, OnlineSlam(slam_cfg).map.new_grid)
+        be.verifier.candidates = lambda poses, cum_var, new_id, floors: [30, 45, 5] if new_id == 60 else []
+        tried = []
+
+        def verify(nodes, old_id, new_id, sigma, tried=tried):
+            tried.append(old_id)
+            if old_id not in (30, 5):
+                return None
+            z = se2_between(nodes[old_id].pose_xy_theta, nodes[new_id].pose_xy_theta) + np.array([0.2, 0.0, 0.0])
+            return LoopConstraint(old_id, new_id, z, np.diag([1e-4, 1e-4, 1e-5]), 0.9, 0.1, 0.8, 0.2, 1.0)
+        be.verifier.verify = verify
+        results = [be.process(job) for job in jobs]
+        closures = [r.closure for r in results if r.closure is not None]
+        assert [(c.old_id, c.new_id) for c in closures] == [(want_old, 60)]
+        assert tried == want_tried
 
 
 def test_a_suspended_front_end_neither_matches_nor_integrates(loop):
