@@ -5,7 +5,8 @@ strict acceptance test, optimisation, and the re-render of the floors whose keyf
 ``rerender_incremental``).
 :class:`LoopClosureBackend` is driven by :class:`companion.slam.online_loop_closure.LoopClosingSlam`
 (inline or in its worker thread), one :class:`KeyframeJob` at a time, in keyframe order; its
-:class:`JobResult` is applied by the caller. Also the configuration (``slam.loop_closure``) and
+:class:`JobResult` (the optimised poses) and, for an applied closure, the :class:`RenderResult` of
+:meth:`LoopClosureBackend.render_result` (the layers) are applied by the caller, in that order. Also the configuration (``slam.loop_closure``) and
 the closure records read back by benchmarks.
 
 Pure numpy/cv2/gtsam; no clock (the optional ``clock`` only times the closures), no I/O.
