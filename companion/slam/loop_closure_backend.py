@@ -321,6 +321,8 @@ class LoopClosureBackend:
             rec.applied, rec.rerendered_floors = True, res.render_floors
             self.stats["applied"] += 1
             self.stats["rerenders"] += len(floors)
+        else:
+            rec.rerender_s = 0.0  # nothing to re-render (an applied closure's time comes with its RenderResult)
         res.closure = rec
         return res
 
