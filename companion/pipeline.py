@@ -210,7 +210,7 @@ def _closure_counters(slam) -> dict:
         c = slam.closures[-1]
         out["last"] = {"old_id": int(c.old_id), "new_id": int(c.new_id), "source": c.source, "t_s": float(c.t_new_s),
                        "correction_m": float(c.correction_m), "applied": bool(c.applied),
-                       "t_applied_s": float(c.t_applied_s), "t_rendered_s": float(getattr(c, "t_rendered_s", math.nan))}
+                       "t_applied_s": float(c.t_applied_s), "t_rendered_s": float(c.t_rendered_s)}
     return out
 
 

@@ -162,7 +162,6 @@ class VisualVelocity:
         self.R_body_cam = euler_to_rot(0.0, math.radians(cfg.pitch_deg), 0.0) @ R_BODY_OPTICAL
         self.c_body = np.asarray(cfg.offset_frd_m, dtype=float)
         self._prev: tuple | None = None  # (t, image, R_wb, corners (K, 2) px, P_cam (K, 3) or None)
-        self._carried: np.ndarray | None = None  # the last pair's inlier tracks in its frame 1 (px), tracked on
         self._n_seen = 0
         self.counts = {"frames": 0, "measurements": 0, "few_tracks": 0, "few_depths": 0, "no_scan": 0, "gaps": 0, "out_of_order": 0, "wrong_size": 0, "detections": 0}
 
@@ -195,15 +194,14 @@ class VisualVelocity:
         R_wb = euler_to_rot(roll, pitch, yaw)
         out = None
         prev = self._prev
-        self._carried, carried = None, None
+        carried = None  # the last pair's inlier tracks in this frame (px), tracked on
         if prev is not None:
             if t_s <= prev[0]:
                 self.counts["out_of_order"] += 1
             elif t_s - prev[0] > cfg.max_interval_s:
                 self.counts["gaps"] += 1
             elif prev[4] is not None:
-                out = self._measure(prev, t_s, img, R_wb)
-                carried = self._carried
+                out, carried = self._measure(prev, t_s, img, R_wb)
         corners = self._corners(img, carried)
         P = None
         if scan_level_xy is None or scan_beams is None:
@@ -271,7 +269,8 @@ class VisualVelocity:
             return corners, None
         return corners[keep], xn[keep] * lam[keep, None]
 
-    def _measure(self, prev, t1, img1, R_wb1) -> VelocityMeasurement | None:
+    def _measure(self, prev, t1, img1, R_wb1) -> tuple[VelocityMeasurement | None, np.ndarray | None]:
+        """The measurement over the pair (or None) and the fit's inlier tracks in frame 1 (px, inside the image)."""
         cfg = self.cfg
         t0, img0, R_wb0, c0, P0 = prev
         lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels,
@@ -283,7 +282,7 @@ class VisualVelocity:
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb <= cfg.fb_max_px)
         if ok.sum() < cfg.min_tracks:
             self.counts["few_tracks"] += 1
-            return None
+            return None, None
         u1 = p1.reshape(-1, 2)[ok].astype(float)
         P0 = P0[ok]
         x1 = np.column_stack([(u1[:, 0] - self.cx) / self.f, (u1[:, 1] - self.cy) / self.f])
@@ -293,11 +292,10 @@ class VisualVelocity:
         t, cov_t, inl, rms, use = self._fit(Q, x1)
         if t is None:
             self.counts["few_tracks"] += 1
-            return None
+            return None, None
         h, w = img1.shape
         u_in = u1[use]
         inside = (u_in[:, 0] >= 0) & (u_in[:, 0] <= w - 1) & (u_in[:, 1] >= 0) & (u_in[:, 1] <= h - 1)
-        self._carried = u_in[inside]
         dt = t1 - t0
         dc_w = -R_wc1 @ t
         dp_w = dc_w - (R_wb1 - R_wb0) @ self.c_body
@@ -305,7 +303,7 @@ class VisualVelocity:
         Rz = euler_to_rot(0.0, 0.0, yaw1)
         A = Rz.T @ (-R_wc1) / dt  # t -> level-frame velocity
         self.counts["measurements"] += 1
-        return VelocityMeasurement(t0, t1, Rz.T @ dp_w / dt, A @ cov_t @ A.T, int(len(Q)), int(inl), float(rms))
+        return VelocityMeasurement(t0, t1, Rz.T @ dp_w / dt, A @ cov_t @ A.T, int(len(Q)), int(inl), float(rms)), u_in[inside]
 
     def _reprojection(self, P, x1):
         """Residuals (px, (n, 2)) of the points ``P`` (frame 1) against ``x1``, and their Jacobians

@@ -25,6 +25,7 @@ pytest.importorskip("mavsdk")
 
 from mission.plan import (FRAME_GLOBAL_RELATIVE_ALT, FRAME_LOCAL_NED, NAV_LAND, NAV_TAKEOFF, NAV_WAYPOINT,  # noqa: E402
                           MissionPlan, PlanItem)
+from mission.fly import busy_ports  # noqa: E402
 from mission.plan_files import load_plan, save_plan  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,24 +35,11 @@ START = (4.0, 3.0)
 CMD_TIMEOUT_S = 180.0  # wall seconds for one CLI process (MAVSDK connects, transfers, exits)
 
 
-def _ports_free(offset: int) -> bool:
-    """The simulator's local ports and MAVSDK's listening ports for this offset are unused."""
-    for port in (14540 + offset, 14550 + offset, 14557 + offset, 18570 + offset, 14580 + offset):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-        finally:
-            s.close()
-    return True
-
-
 def _pick_offset() -> int:
     base = 20000 + (os.getpid() % 1500) * 10
     for k in range(50):
         off = 20000 + (base - 20000 + 10 * k) % 15000
-        if _ports_free(off):
+        if not busy_ports(off):
             return off
     pytest.skip("no free port offset for the simulator")
 

@@ -35,7 +35,6 @@ import math
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -63,26 +62,16 @@ MPC_MAIN_OFFBOARD = 6
 
 
 # ----------------------------------------------------------------------------------- processes
-def _free(port: int, kind: int) -> bool:
-    s = socket.socket(socket.AF_INET, kind)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def free_port_offset() -> int:
-    """A ``--port-offset`` whose MAVLink UDP ports and Zenoh TCP port (7447 + offset) are free now
-    (multiples of 50 from a random start, as ``tests/sitl/conftest.py``, offset by 25 so the two
-    rarely collide)."""
+    """A ``--port-offset`` whose flight ports (``mission.fly.busy_ports``: MAVLink UDP and Zenoh TCP
+    7447 + offset) are free now (multiples of 50 from a random start, as ``tests/sitl/conftest.py``,
+    offset by 25 so the two rarely collide)."""
+    from mission.fly import busy_ports
+
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(300):
         off = 50 * rng.randrange(4, 600) + 25
-        if all(_free(p + off, socket.SOCK_DGRAM) for p in (14540, 14550, 14557, 18570, 14580)) and \
-                _free(7447 + off, socket.SOCK_STREAM):
+        if not busy_ports(off):
             return off
     raise RuntimeError("no free port offset found")
 

@@ -77,26 +77,18 @@ def wait_for(predicate: Callable[[], object], timeout_s: float = 30.0, period_s:
         time.sleep(period_s)
 
 
-def _udp_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def free_port_offset() -> int:
-    """A ``--port-offset`` whose five ports (GCS/API remote and local, onboard) are all free now.
+    """A ``--port-offset`` whose flight ports (``mission.fly.busy_ports``: the simulator's links,
+    MAVSDK's, Zenoh's) are all free now.
 
     Offsets are multiples of 50 from a per-process random start, so parallel test processes of
     other engineers on the same machine rarely pick the same one."""
+    from mission.fly import busy_ports
+
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(200):
         off = 50 * rng.randrange(4, 600)
-        if all(_udp_free(p + off) for p in (14540, 14550, 14557, 18570, 14580)):
+        if not busy_ports(off):
             return off
     raise RuntimeError("no free MAVLink port offset found")
 
